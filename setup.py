@@ -1,0 +1,36 @@
+"""ament_python package setup (ros2/examples layout)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "ms_speed_planner"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*", "bench"]),
+    package_data={
+        "ms_speed_planner": ["data/routes/*.csv", "data/routes/*.json", "data/routes/*.md"],
+        "ms_speed_msgs_py": ["msg/*.msg"],
+    },
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config", glob("config/*.yaml")),
+        ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="ms_speed_planner developers",
+    maintainer_email="ms-speed-planner@example.com",
+    description="Motion-sickness-aware speed planner for ROS 2 (space-domain NMPC, UniPG model).",
+    license="Apache-2.0",
+    tests_require=["pytest"],
+    entry_points={
+        "console_scripts": [
+            "speed_planner_node = ms_speed_planner.node:main",
+            "ms-speed-planner = ms_speed_planner.cli:main",
+        ],
+    },
+)
