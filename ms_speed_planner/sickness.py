@@ -1,0 +1,324 @@
+"""
+UniPG motion-sickness model (Braccesi & Cianetti 2011), as publicly reconstructed.
+
+Structure and parameters follow ``shared/design/model.md`` section 3 (TU Berlin
+reconstruction, files ParameterBarccesiUNIPG.m and UNIPG_Modell.slx). Per
+horizontal axis i (longitudinal, lateral) a band-pass with zero DC gain::
+
+    d_i / a_i = k s / (tau s^2 + s + K)
+    c^2 = d_long^2 + d_lat^2 (+ d_vert^2 for the validation channel)
+    h   = (c/b)^n / (1 + (c/b)^n)                      Hill function, in [0, 1)
+    mu^2 MSI'' + 2 mu MSI' + MSI = 100 P h             MSI in percent
+
+Two forms that agree (see ``test/test_sickness.py``):
+
+* :func:`simulate`, the numerical simulator: exact discretisation of each
+  linear block with a first-order hold (piecewise-linear input between
+  samples), vectorised with ``scipy.signal.lfilter`` on a uniform grid.
+* :func:`casadi_time_dynamics` and :func:`casadi_space_dynamics`, CasADi SX
+  functions of the same ODE for the optimiser (d/ds = (1/v) d/dt).
+
+State layout (:data:`STATE_NAMES`): the two filter states of the longitudinal
+axis, the two of the lateral axis, then MSI [%] and its rate [%/s]. When a
+vertical input is given to :func:`simulate`, its two filter states follow.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import lru_cache
+
+import numpy as np
+from scipy.linalg import expm
+from scipy.signal import lfilter
+
+from ms_speed_planner.errors import ConfigError, ProfileError
+
+STATE_NAMES = ("q1_long", "q2_long", "q1_lat", "q2_lat", "msi_pct", "msi_rate_pctps")
+"""Names of the six horizontal-model states, in order."""
+N_STATES = len(STATE_NAMES)
+MSI_INDEX = 4
+
+
+@dataclasses.dataclass(frozen=True)
+class SicknessParams:
+    """
+    Parameters of the UniPG model (defaults: model.md section 3 table).
+
+    Attributes
+    ----------
+    tau_s : float
+        Horizontal band-pass coefficient tau [s].
+    stiffness_1ps : float
+        Horizontal band-pass coefficient K [1/s]; centre frequency sqrt(K/tau) rad/s.
+    gain : float
+        Horizontal band-pass gain k [1] (peak gain of the filter).
+    tau_vertical_s, stiffness_vertical_1ps, gain_vertical : float
+        The same for the vertical channel (validation only).
+    hill_exponent : float
+        Hill exponent n [1].
+    hill_b_mps2 : float
+        Hill half-saturation conflict b [m/s^2].
+    mu_s : float
+        Time constant mu of the second-order leaky integrator [s].
+    susceptibility : float
+        Susceptibility P [1]; MSI saturates at 100 P %.
+    """
+
+    tau_s: float = 0.6
+    stiffness_1ps: float = 0.84
+    gain: float = 1.414
+    tau_vertical_s: float = 2.4
+    stiffness_vertical_1ps: float = 3.36
+    gain_vertical: float = 1.0
+    hill_exponent: float = 2.0
+    hill_b_mps2: float = 0.7
+    mu_s: float = 900.0
+    susceptibility: float = 0.85
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if not np.isfinite(value) or value <= 0.0:
+                raise ConfigError(f"SicknessParams.{f.name} must be finite and > 0, got {value!r}")
+        if self.susceptibility > 1.0:
+            raise ConfigError(f"SicknessParams.susceptibility must be <= 1, got {self.susceptibility!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class SicknessSeries:
+    """
+    Output of :func:`simulate`.
+
+    Attributes
+    ----------
+    h : numpy.ndarray
+        Instantaneous disturbance h(t) [1], in [0, 1).
+    msi_pct : numpy.ndarray
+        Motion-sickness incidence MSI(t) [%].
+    final_state : numpy.ndarray
+        Model state at the last sample (layout :data:`STATE_NAMES`, plus two
+        vertical filter states when a vertical input was given); pass it as
+        ``initial_state`` to continue the simulation.
+    """
+
+    h: np.ndarray
+    msi_pct: np.ndarray
+    final_state: np.ndarray
+
+
+def band_pass_matrices(tau_s: float, stiffness_1ps: float) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return (A, B) of one band-pass axis: q1' = q2, q2' = (a - q2 - K q1) / tau.
+
+    The output is d = k q2 (model.md section 3, state-space realisation).
+    """
+    a = np.array([[0.0, 1.0], [-stiffness_1ps / tau_s, -1.0 / tau_s]])
+    b = np.array([0.0, 1.0 / tau_s])
+    return a, b
+
+
+def integrator_matrices(mu_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return (A, B) of the MSI stage m1' = m2, m2' = (u - m1 - 2 mu m2) / mu^2, u = 100 P h.
+    """
+    a = np.array([[0.0, 1.0], [-1.0 / mu_s**2, -2.0 / mu_s]])
+    b = np.array([0.0, 1.0 / mu_s**2])
+    return a, b
+
+
+def hill(c2: np.ndarray, params: SicknessParams) -> np.ndarray:
+    """
+    Return the Hill function h = (c/b)^n / (1 + (c/b)^n) of the squared conflict c^2 [m^2/s^4].
+    """
+    r = (np.asarray(c2) / params.hill_b_mps2**2) ** (params.hill_exponent / 2.0)
+    return r / (1.0 + r)
+
+
+@lru_cache(maxsize=4096)
+def _foh(a_key: tuple, b_key: tuple, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact first-order-hold discretisation: x+ = Phi x + G0 u_k + G1 (u_k+1 - u_k)."""
+    a = np.array(a_key).reshape(2, 2)
+    b = np.array(b_key)
+    m = np.zeros((4, 4))
+    m[:2, :2] = a * dt_s
+    m[:2, 2] = b * dt_s
+    m[2, 3] = 1.0
+    e = expm(m)
+    return e[:2, :2], e[:2, 2], e[:2, 3]
+
+
+def _foh_batch(a: np.ndarray, b: np.ndarray, dt_s: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Vectorised :func:`_foh` over an array of steps."""
+    m = np.zeros((dt_s.size, 4, 4))
+    m[:, :2, :2] = a[None] * dt_s[:, None, None]
+    m[:, :2, 2] = b[None] * dt_s[:, None]
+    m[:, 2, 3] = 1.0
+    e = expm(m)
+    return e[:, :2, :2], e[:, :2, 2], e[:, :2, 3]
+
+
+def _lti2_uniform(phi: np.ndarray, v: np.ndarray, x0: np.ndarray) -> np.ndarray:
+    """
+    States of x[k+1] = phi x[k] + v[k], x[0] = x0, for a 2x2 phi, via lfilter.
+
+    ``v`` has shape (n-1, 2); returns shape (n, 2). Uses the adjugate form
+    (zI - phi)^-1 = adj / det, which also holds for a repeated eigenvalue.
+    """
+    n = v.shape[0] + 1
+    # x0 enters as an impulse one step before the first input
+    u = np.vstack([x0[None, :], v, np.zeros((1, 2))])
+    den = np.array([1.0, -np.trace(phi), np.linalg.det(phi)])
+    x1 = lfilter([0.0, 1.0, -phi[1, 1]], den, u[:, 0]) + lfilter([0.0, 0.0, phi[0, 1]], den, u[:, 1])
+    x2 = lfilter([0.0, 0.0, phi[1, 0]], den, u[:, 0]) + lfilter([0.0, 1.0, -phi[0, 0]], den, u[:, 1])
+    return np.column_stack([x1, x2])[1:n + 1]
+
+
+def _simulate_block(a: np.ndarray, b: np.ndarray, t_s: np.ndarray, u: np.ndarray, x0: np.ndarray,
+                    uniform: bool) -> np.ndarray:
+    """Exact FOH response of one 2-state LTI block to samples u(t); returns states (n, 2)."""
+    dt = np.diff(t_s)
+    du = np.diff(u)
+    if uniform:
+        phi, g0, g1 = _foh(tuple(a.ravel()), tuple(b), float(dt.mean()))
+        v = u[:-1, None] * g0[None, :] + du[:, None] * g1[None, :]
+        return _lti2_uniform(phi, v, x0)
+    phi, g0, g1 = _foh_batch(a, b, dt)
+    v = u[:-1, None] * g0 + du[:, None] * g1
+    x = np.empty((t_s.size, 2))
+    x[0] = x0
+    for k in range(dt.size):
+        x[k + 1] = phi[k] @ x[k] + v[k]
+    return x
+
+
+def simulate(t_s, a_long_mps2, a_lat_mps2, *, params: SicknessParams = SicknessParams(),
+             a_vert_mps2=None, initial_state=None) -> SicknessSeries:
+    """
+    Simulate h(t) and MSI(t) of the UniPG model from sampled accelerations.
+
+    Each linear block is discretised exactly with a first-order hold (the
+    input is piecewise linear between samples); h is evaluated at the samples
+    and held first-order into the MSI stage.  On a uniform grid the recursion
+    runs in ``scipy.signal.lfilter``; otherwise each step has its own exact
+    transition matrix.
+
+    Parameters
+    ----------
+    t_s : array_like
+        Sample times [s], strictly increasing, at least two.
+    a_long_mps2, a_lat_mps2 : array_like
+        Longitudinal and lateral acceleration [m/s^2] at the samples.
+    params : SicknessParams, optional
+        Model parameters.
+    a_vert_mps2 : array_like, optional
+        Vertical acceleration [m/s^2] for the vertical channel (validation).
+    initial_state : array_like, optional
+        State at ``t_s[0]`` (default zeros: start of a trip).
+
+    Returns
+    -------
+    SicknessSeries
+    """
+    t = np.asarray(t_s, dtype=float)
+    channels = [np.asarray(a_long_mps2, dtype=float), np.asarray(a_lat_mps2, dtype=float)]
+    if a_vert_mps2 is not None:
+        channels.append(np.asarray(a_vert_mps2, dtype=float))
+    if t.ndim != 1 or t.size < 2:
+        raise ProfileError(f"t_s must be a 1-D array of at least 2 samples, got shape {t.shape}")
+    for name, ch in zip(("a_long_mps2", "a_lat_mps2", "a_vert_mps2"), channels):
+        if ch.shape != t.shape:
+            raise ProfileError(f"{name} has shape {ch.shape}, t_s has {t.shape}")
+        if not np.all(np.isfinite(ch)):
+            raise ProfileError(f"{name} has non-finite values (first at index {np.flatnonzero(~np.isfinite(ch))[0]})")
+    dt = np.diff(t)
+    if not np.all(np.isfinite(t)) or np.any(dt <= 0.0):
+        raise ProfileError("t_s must be finite and strictly increasing")
+    n_state = N_STATES + (2 if a_vert_mps2 is not None else 0)
+    x0 = np.zeros(n_state) if initial_state is None else np.asarray(initial_state, dtype=float)
+    if x0.shape != (n_state,):
+        raise ProfileError(f"initial_state must have {n_state} entries, got shape {x0.shape}")
+    uniform = bool(np.ptp(dt) <= 1e-9 * dt.mean())
+
+    filt_a, filt_b = band_pass_matrices(params.tau_s, params.stiffness_1ps)
+    q_long = _simulate_block(filt_a, filt_b, t, channels[0], x0[0:2], uniform)
+    q_lat = _simulate_block(filt_a, filt_b, t, channels[1], x0[2:4], uniform)
+    c2 = (params.gain * q_long[:, 1]) ** 2 + (params.gain * q_lat[:, 1]) ** 2
+    finals = [q_long[-1], q_lat[-1]]
+    if a_vert_mps2 is not None:
+        va, vb = band_pass_matrices(params.tau_vertical_s, params.stiffness_vertical_1ps)
+        q_vert = _simulate_block(va, vb, t, channels[2], x0[6:8], uniform)
+        c2 = c2 + (params.gain_vertical * q_vert[:, 1]) ** 2
+    h = hill(c2, params)
+    ia, ib = integrator_matrices(params.mu_s)
+    m = _simulate_block(ia, ib, t, 100.0 * params.susceptibility * h, x0[4:6], uniform)
+    finals.append(m[-1])
+    if a_vert_mps2 is not None:
+        finals.append(q_vert[-1])
+    return SicknessSeries(h=h, msi_pct=m[:, 0], final_state=np.concatenate(finals))
+
+
+def conflict_from_state(x, params: SicknessParams = SicknessParams()):
+    """
+    Return h from a model state (numpy or CasADi): c^2 = (k q2_long)^2 + (k q2_lat)^2.
+    """
+    c2 = (params.gain * x[1]) ** 2 + (params.gain * x[3]) ** 2
+    if params.hill_exponent == 2.0:
+        b2 = params.hill_b_mps2**2
+        return c2 / (b2 + c2)  # n = 2: smooth, no square root (model.md section 3)
+    r = (c2 / params.hill_b_mps2**2) ** (params.hill_exponent / 2.0)
+    return r / (1.0 + r)
+
+
+def time_derivative(x, a_long, a_lat, susceptibility, params: SicknessParams = SicknessParams()):
+    """
+    Return (dx/dt, h) of the six-state horizontal model; works on numpy and CasADi SX/MX.
+
+    Parameters
+    ----------
+    x : sequence
+        State (layout :data:`STATE_NAMES`).
+    a_long, a_lat : scalar or symbol
+        Longitudinal and lateral acceleration [m/s^2].
+    susceptibility : scalar or symbol
+        P [1], kept an input so the optimiser can tune it at run time.
+    """
+    tau, stiff, mu = params.tau_s, params.stiffness_1ps, params.mu_s
+    h = conflict_from_state(x, params)
+    dx = [
+        x[1],
+        (a_long - x[1] - stiff * x[0]) / tau,
+        x[3],
+        (a_lat - x[3] - stiff * x[2]) / tau,
+        x[5],
+        (100.0 * susceptibility * h - x[4] - 2.0 * mu * x[5]) / mu**2,
+    ]
+    return dx, h
+
+
+def casadi_time_dynamics(params: SicknessParams = SicknessParams()):
+    """
+    Return the CasADi SX function ``unipg_t(x[6], a_long, a_lat, P) -> (dx/dt[6], h)``.
+    """
+    import casadi as ca
+
+    x = ca.SX.sym("x", N_STATES)
+    a_long, a_lat, p = ca.SX.sym("a_long"), ca.SX.sym("a_lat"), ca.SX.sym("P")
+    dx, h = time_derivative(x, a_long, a_lat, p, params)
+    return ca.Function("unipg_t", [x, a_long, a_lat, p], [ca.vertcat(*dx), h],
+                       ["x", "a_long", "a_lat", "P"], ["xdot", "h"])
+
+
+def casadi_space_dynamics(params: SicknessParams = SicknessParams()):
+    """
+    Return the CasADi SX function ``unipg_s(x[6], a_long, a_lat, v, P) -> (dx/ds[6], h)``.
+
+    Space domain (Gao et al. 2012): dx/ds = (dx/dt) / v, v [m/s] > 0.
+    """
+    import casadi as ca
+
+    x = ca.SX.sym("x", N_STATES)
+    a_long, a_lat, v, p = ca.SX.sym("a_long"), ca.SX.sym("a_lat"), ca.SX.sym("v"), ca.SX.sym("P")
+    dx, h = time_derivative(x, a_long, a_lat, p, params)
+    return ca.Function("unipg_s", [x, a_long, a_lat, v, p], [ca.vertcat(*dx) / v, h],
+                       ["x", "a_long", "a_lat", "v", "P"], ["dxds", "h"])
