@@ -1,0 +1,368 @@
+"""
+Space-domain NMPC of the speed along a road (model.md sections 1, 2, 5, 6).
+
+One optimal-control problem over ``horizon_steps`` steps of arc length ds:
+states v, a_t and the six UniPG states (so the MS costs see the model's h
+and MSI), input jerk j, dynamics d/ds = (1/v) d/dt integrated with RK4 per
+step.  Constraints: sqrt(a_t^2 + a_n^2) <= a_max, |j| <= j_max,
+v_min <= v <= v_max(s).  The problem is built once (CasADi SX, multiple
+shooting, variables ordered stage by stage); every solve only changes
+parameter values (initial state, step, curvature and speed-limit windows,
+weights, limits, susceptibility) and is warm-started from the previous
+solution shifted by one step.
+
+A failed or timed-out solve never leaves the caller without a command:
+:meth:`SpeedOptimizer.solve` then returns the previous plan shifted by one
+step, or, when there is none that starts at the current state, a
+jerk-limited deceleration (:func:`ms_speed_planner.vehicle.deceleration_profile`),
+with ``success=False`` and the solver's status in the result.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import casadi as ca
+import numpy as np
+
+from ms_speed_planner import sickness as ms
+from ms_speed_planner.cost import StageWeights, stage_cost
+from ms_speed_planner.errors import SolverError
+from ms_speed_planner.vehicle import deceleration_profile
+
+N_X = 2 + ms.N_STATES
+"""State size: v, a_t, then the UniPG states (:data:`ms_speed_planner.sickness.STATE_NAMES`)."""
+IX_V, IX_A, IX_MSI = 0, 1, 2 + ms.MSI_INDEX
+
+
+@dataclasses.dataclass(frozen=True)
+class Limits:
+    """
+    Bounds of one solve.
+
+    Attributes
+    ----------
+    a_max_mps2 : float
+        Bound on sqrt(a_t^2 + a_n^2) [m/s^2].
+    j_max_mps3 : float
+        Bound on |j| [m/s^3].
+    v_min_mps : float
+        Lowest speed [m/s] (> 0).
+    """
+
+    a_max_mps2: float
+    j_max_mps3: float
+    v_min_mps: float
+
+
+@dataclasses.dataclass(frozen=True)
+class OcpSolution:
+    """
+    Result of one solve: the plan over the horizon and how it was obtained.
+
+    Attributes
+    ----------
+    s_m : numpy.ndarray
+        Node positions from the start of the horizon [m], shape (N+1,).
+    t_s : numpy.ndarray
+        Time at the nodes from the start of the horizon [s] (integral of ds/v).
+    v_mps, a_t_mps2, a_n_mps2 : numpy.ndarray
+        Speed, tangential and lateral acceleration at the nodes.
+    j_mps3 : numpy.ndarray
+        Jerk over each step [m/s^3], shape (N,).
+    h, msi_pct : numpy.ndarray
+        Predicted disturbance [1] and MSI [%] at the nodes.
+    states : numpy.ndarray
+        Full state at the nodes, shape (N+1, N_X).
+    success : bool
+        True when the solver converged and this plan is its solution.
+    status : str
+        Solver return status, or the reason for the fallback.
+    fallback : str
+        ``"none"``, ``"shifted"`` (previous plan shifted) or ``"deceleration"``.
+    iterations : int
+        Solver iterations.
+    solve_time_s : float
+        Wall time of the solve [s].
+    """
+
+    s_m: np.ndarray
+    t_s: np.ndarray
+    v_mps: np.ndarray
+    a_t_mps2: np.ndarray
+    a_n_mps2: np.ndarray
+    j_mps3: np.ndarray
+    h: np.ndarray
+    msi_pct: np.ndarray
+    states: np.ndarray
+    success: bool
+    status: str
+    fallback: str
+    iterations: int
+    solve_time_s: float
+
+
+class SpeedOptimizer:
+    """
+    The spatial NMPC, built once and solved again and again.
+
+    Parameters
+    ----------
+    horizon_steps : int
+        Number of steps N of the horizon.
+    solver : {"ipopt", "fatrop", "sqp"}
+        NLP solver (``sqp``: CasADi sqpmethod with the qrqp QP solver).
+    sickness : SicknessParams, optional
+        UniPG parameters (susceptibility is a per-solve value, see :meth:`solve`).
+    """
+
+    def __init__(self, *, horizon_steps: int = 40, solver: str = "ipopt",
+                 sickness: ms.SicknessParams = ms.SicknessParams()) -> None:
+        if horizon_steps < 2:
+            raise SolverError(f"horizon_steps must be >= 2, got {horizon_steps}")
+        self.horizon_steps = n = int(horizon_steps)
+        self.solver_name = solver
+        self.sickness = sickness
+        self._build(n, solver, sickness)
+        self._warm: dict | None = None
+        self._last: OcpSolution | None = None
+
+    # ------------------------------------------------------------------ build
+    def _build(self, n: int, solver: str, params: ms.SicknessParams) -> None:
+        ms_dyn = ms.casadi_space_dynamics(params)
+        x, j, rho, p_s = ca.SX.sym("x", N_X), ca.SX.sym("j"), ca.SX.sym("rho"), ca.SX.sym("P")
+        v, a_t = x[IX_V], x[IX_A]
+        dms, h = ms_dyn(x[2:], a_t, v**2 * rho, v, p_s)
+        f = ca.Function("f", [x, j, rho, p_s], [ca.vertcat(a_t / v, j / v, dms)])
+        h_fun = ca.Function("h", [x], [ms.conflict_from_state(x[2:], params)])
+
+        ds, p_sus = ca.SX.sym("ds"), ca.SX.sym("P")
+        rho_k, rho_k1 = ca.SX.sym("rho_k"), ca.SX.sym("rho_k1")
+        k1 = f(x, j, rho_k, p_sus)
+        rho_mid = 0.5 * (rho_k + rho_k1)
+        k2 = f(x + ds / 2 * k1, j, rho_mid, p_sus)
+        k3 = f(x + ds / 2 * k2, j, rho_mid, p_sus)
+        k4 = f(x + ds * k3, j, rho_k1, p_sus)
+        rk4 = ca.Function("rk4", [x, j, rho_k, rho_k1, ds, p_sus],
+                          [x + ds / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+
+        w = ca.SX.sym("w", 5)
+        a_n = v**2 * rho
+        node_cost = ca.Function("l", [x, rho, w], [stage_cost(w, v, 0.0, a_t, a_n, h_fun(x), x[IX_MSI])])
+
+        # parameters: x0, ds, rho(N+1), w(5), a_max, P
+        xs = [ca.SX.sym(f"x{k}", N_X) for k in range(n + 1)]
+        us = [ca.SX.sym(f"u{k}") for k in range(n)]
+        p_x0 = ca.SX.sym("x0", N_X)
+        p_rho = ca.SX.sym("rho", n + 1)
+        p_a = ca.SX.sym("a_max")
+        params_vec = ca.vertcat(p_x0, ds, p_rho, w, p_a, p_sus)
+        decision, g, obj = [], [], 0
+        def accel(k):  # sqrt(a_t^2 + a_n^2) <= a_max, squared; node 0 is the given state
+            return xs[k][IX_A] ** 2 + (xs[k][IX_V] ** 2 * p_rho[k]) ** 2 - p_a**2
+
+        # stage by stage (fatrop's structure detection): dynamics first, then the path constraint
+        kinds = []
+        for k in range(n):
+            decision += [xs[k], us[k]]
+            g.append(rk4(xs[k], us[k], p_rho[k], p_rho[k + 1], ds, p_sus) - xs[k + 1])
+            kinds += [0.0] * N_X
+            if k > 0:
+                g.append(accel(k))
+                kinds.append(1.0)
+            # trapezoid in s for the state terms, the jerk over the step (model.md section 5)
+            obj += ds * (0.5 * (node_cost(xs[k], p_rho[k], w) + node_cost(xs[k + 1], p_rho[k + 1], w))
+                         + w[1] * us[k] ** 2)
+        decision.append(xs[n])
+        g.append(accel(n))
+        kinds.append(1.0)
+        nlp = {"x": ca.vertcat(*decision), "p": params_vec, "f": obj, "g": ca.vertcat(*g)}
+        self._n_dec = int(nlp["x"].numel())
+        self._n_g = int(nlp["g"].numel())
+        self._stage = N_X + 1
+        self._g_kind = np.array(kinds)  # 0: dynamics (= 0), 1: acceleration (<= 0)
+        if solver == "ipopt":
+            opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                    "ipopt.tol": 1e-6, "ipopt.acceptable_tol": 1e-4, "ipopt.acceptable_iter": 5,
+                    "ipopt.mu_strategy": "adaptive", "ipopt.warm_start_init_point": "yes",
+                    "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6,
+                    "ipopt.mu_init": 1e-3, "ipopt.linear_solver": "mumps"}
+            plugin = "ipopt"
+        elif solver == "fatrop":
+            opts = {"structure_detection": "auto", "expand": True, "print_time": False,
+                    "fatrop.print_level": 0, "equality": (self._g_kind == 0).tolist()}
+            plugin = "fatrop"
+        elif solver == "sqp":
+            opts = {"qpsol": "qrqp", "print_time": False, "print_header": False,
+                    "print_iteration": False, "print_status": False, "hessian_approximation": "exact",
+                    "qpsol_options": {"print_iter": False, "print_header": False, "error_on_fail": False},
+                    "error_on_fail": False}
+            plugin = "sqpmethod"
+        else:
+            raise SolverError(f"unknown solver {solver!r}; choose ipopt, fatrop or sqp")
+        self._nlp_args = (plugin, nlp, opts)
+        self._limits_key = None
+        self._set_limits(200, 1.0)
+
+    # ------------------------------------------------------------------ solve
+    def reset(self) -> None:
+        """Forget the warm start and the previous plan (for a new trip)."""
+        self._warm = None
+        self._last = None
+
+    def solve(self, *, x0: np.ndarray, ds_m: float, curvature_1pm: np.ndarray, v_max_mps: np.ndarray,
+              weights: StageWeights, limits: Limits, susceptibility: float = 0.85,
+              max_iter: int = 200, timeout_s: float = 1.0) -> OcpSolution:
+        """
+        Solve one horizon from state ``x0``.
+
+        Parameters
+        ----------
+        x0 : numpy.ndarray
+            State at the start (v [m/s], a_t [m/s^2], UniPG states), shape (N_X,).
+        ds_m : float
+            Step [m] (model.md: v0 * 0.5 s).
+        curvature_1pm, v_max_mps : numpy.ndarray
+            Curvature [1/m] and speed bound [m/s] at the N+1 nodes; beyond the
+            end of the road the caller gives rho = 0 and v_max = v_min.
+        weights : StageWeights
+            Stage-cost weights (:func:`ms_speed_planner.cost.stage_weights`).
+        limits : Limits
+            Acceleration, jerk and speed bounds.
+        susceptibility : float
+            P [1].
+        max_iter : int
+            Iteration limit (0 forces a failure: the fallback is returned).
+        timeout_s : float
+            Wall-time limit of the solver [s].
+
+        Returns
+        -------
+        OcpSolution
+            Never raises for a failed solve: see ``success`` and ``fallback``.
+        """
+        n = self.horizon_steps
+        x0 = np.asarray(x0, dtype=float)
+        rho = np.asarray(curvature_1pm, dtype=float)
+        vmax = np.asarray(v_max_mps, dtype=float)
+        if x0.shape != (N_X,) or rho.shape != (n + 1,) or vmax.shape != (n + 1,):
+            raise SolverError(f"solve() needs x0 of {N_X} entries and {n + 1} curvature/v_max values, got "
+                              f"{x0.shape}, {rho.shape}, {vmax.shape}")
+        if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(rho)) and ds_m > 0 and np.isfinite(ds_m)):
+            raise SolverError("solve() got a non-finite state or curvature, or ds_m <= 0")
+        x0 = x0.copy()
+        x0[IX_V] = max(x0[IX_V], limits.v_min_mps)
+        s_nodes = ds_m * np.arange(n + 1)
+        # A speed bound below what braking from x0 can reach would make the problem
+        # infeasible; raise it to that reachable speed (the plan then brakes hardest).
+        v_reach, _, _ = deceleration_profile(x0[IX_V], x0[IX_A], s_nodes, decel_mps2=0.9 * limits.a_max_mps2,
+                                             j_max_mps3=limits.j_max_mps3, v_min_mps=limits.v_min_mps)
+        vmax = np.maximum(np.minimum(vmax, 1e3), limits.v_min_mps)
+        vmax = np.maximum(vmax, np.minimum(v_reach + 1e-3, x0[IX_V]))
+        vmax[0] = max(vmax[0], x0[IX_V])
+
+        lbx = np.full((n + 1, self._stage), -np.inf)
+        ubx = np.full((n + 1, self._stage), np.inf)
+        lbx[:, IX_V], ubx[:, IX_V] = limits.v_min_mps, vmax
+        lbx[:, N_X], ubx[:, N_X] = -limits.j_max_mps3, limits.j_max_mps3
+        lbx[0, :N_X] = ubx[0, :N_X] = x0
+        lbx, ubx = lbx.ravel()[: self._n_dec], ubx.ravel()[: self._n_dec]
+        lbg = np.where(self._g_kind == 0, 0.0, -np.inf)
+        ubg = np.zeros(self._n_g)
+        p = np.concatenate([x0, [ds_m], rho, weights.as_array(), [limits.a_max_mps2, susceptibility]])
+
+        guess = self._initial_guess(x0, vmax, ds_m)
+        args = dict(x0=guess["x"], p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        if guess.get("lam_g") is not None:
+            args.update(lam_x0=guess["lam_x"], lam_g0=guess["lam_g"])
+        opts_iter = max(int(max_iter), 0)
+        self._set_limits(opts_iter, timeout_s)
+        t0 = time.perf_counter()
+        if opts_iter == 0:
+            status, ok, iters = "max_iter=0: no iteration allowed", False, 0
+            res = None
+        else:
+            try:
+                res = self._solver(**args)
+                stats = self._solver.stats()
+                status = str(stats.get("return_status", "unknown"))
+                ok = bool(stats.get("success", False))
+                iters = int(stats.get("iter_count", 0))
+            except RuntimeError as exc:  # solver raised (e.g. NaN in evaluation)
+                res, status, ok, iters = None, f"solver error: {exc}", False, 0
+        elapsed = time.perf_counter() - t0
+        if ok and elapsed > timeout_s:
+            ok, status = False, f"{status} but took {elapsed:.3f} s > timeout {timeout_s:.3f} s"
+        if ok:
+            z = np.asarray(res["x"]).ravel()
+            sol = self._unpack(z, rho, ds_m, True, status, "none", iters, elapsed)
+            self._warm = {"x": z, "lam_x": np.asarray(res["lam_x"]).ravel(),
+                          "lam_g": np.asarray(res["lam_g"]).ravel()}
+            self._last = sol
+            return sol
+        return self._fallback(x0, rho, ds_m, limits, status, iters, elapsed)
+
+    def _set_limits(self, max_iter: int, timeout_s: float) -> None:
+        # nlpsol options are fixed at construction: rebuild only when the limits change
+        key = (max_iter, round(timeout_s, 6))
+        if self._limits_key == key or max_iter == 0:
+            return
+        self._limits_key = key
+        plugin, nlp, opts = self._nlp_args
+        extra = {"ipopt": {"ipopt.max_iter": max_iter, "ipopt.max_wall_time": timeout_s},
+                 "sqpmethod": {"max_iter": max_iter},
+                 "fatrop": {"fatrop.max_iter": max_iter}}[plugin]
+        self._solver = ca.nlpsol("ocp", plugin, nlp, {**opts, **extra})
+
+    def _initial_guess(self, x0: np.ndarray, vmax: np.ndarray, ds_m: float) -> dict:
+        n, st = self.horizon_steps, self._stage
+        if self._warm is not None:
+            z = np.concatenate([self._warm["x"][st:], self._warm["x"][-st:]])[: self._n_dec].copy()
+            z[:N_X] = x0
+            lam_x = np.concatenate([self._warm["lam_x"][st:], self._warm["lam_x"][-st:]])[: self._n_dec]
+            lg = self._warm["lam_g"]  # [dyn_0, (dyn_k, acc_k) for k = 1..N-1, acc_N]
+            lam_g = np.concatenate([lg[N_X:2 * N_X], lg[2 * N_X + 1:-1], lg[-(N_X + 2):]])
+            return {"x": z, "lam_x": lam_x, "lam_g": lam_g}
+        z = np.zeros((n + 1, st))
+        z[:, :N_X] = x0
+        z[:, IX_V] = np.minimum(x0[IX_V], vmax)
+        z[:, IX_A] = 0.0
+        return {"x": z.ravel()[: self._n_dec]}
+
+    def _unpack(self, z: np.ndarray, rho: np.ndarray, ds_m: float, success: bool, status: str,
+                fallback: str, iters: int, elapsed: float) -> OcpSolution:
+        n, st = self.horizon_steps, self._stage
+        full = np.concatenate([z, np.zeros(1)]).reshape(n + 1, st)
+        states = full[:, :N_X].copy()
+        jerk = full[:n, N_X].copy()
+        v = states[:, IX_V]
+        inv_v = 1.0 / v
+        t = np.concatenate([[0.0], np.cumsum(0.5 * ds_m * (inv_v[1:] + inv_v[:-1]))])
+        h = np.array([float(ms.conflict_from_state(states[k, 2:], self.sickness)) for k in range(n + 1)])
+        return OcpSolution(s_m=ds_m * np.arange(n + 1), t_s=t, v_mps=v.copy(), a_t_mps2=states[:, IX_A].copy(),
+                           a_n_mps2=v**2 * rho, j_mps3=jerk, h=h, msi_pct=states[:, IX_MSI].copy(),
+                           states=states, success=success, status=status, fallback=fallback,
+                           iterations=iters, solve_time_s=elapsed)
+
+    def _fallback(self, x0: np.ndarray, rho: np.ndarray, ds_m: float, limits: Limits, status: str,
+                  iters: int, elapsed: float) -> OcpSolution:
+        n, st = self.horizon_steps, self._stage
+        last = self._last
+        if last is not None and np.allclose(last.states[1, :2], x0[:2], rtol=1e-3, atol=1e-3):
+            # previous plan shifted by one step, its last node repeated
+            z_prev = np.concatenate([last.states, np.r_[last.j_mps3, 0.0][:, None]], axis=1).ravel()
+            z = np.concatenate([z_prev[st:], z_prev[-st:]])[: self._n_dec].copy()
+            z[:N_X] = x0
+            sol = self._unpack(z, rho, ds_m, False, status, "shifted", iters, elapsed)
+        else:
+            s_nodes = ds_m * np.arange(n + 1)
+            v, a, j = deceleration_profile(x0[IX_V], x0[IX_A], s_nodes, decel_mps2=0.5 * limits.a_max_mps2,
+                                           j_max_mps3=limits.j_max_mps3, v_min_mps=limits.v_min_mps)
+            states = np.tile(x0, (n + 1, 1))
+            states[:, IX_V], states[:, IX_A] = v, a
+            z = np.concatenate([states, np.r_[j[:n], 0.0][:, None]], axis=1).ravel()[: self._n_dec]
+            sol = self._unpack(z, rho, ds_m, False, status, "deceleration", iters, elapsed)
+        self._last = sol
+        self._warm = None
+        return sol

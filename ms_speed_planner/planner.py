@@ -1,0 +1,281 @@
+"""
+Receding-horizon speed planning along a whole road (model.md section 6).
+
+:class:`HorizonPlanner` turns a road position and a vehicle state into one
+NMPC solve (the road window at the nodes s0 + k ds, ds = v0 * step_time_s,
+with the speed bounds, the end-of-road stop and a braking envelope for the
+horizon's last node); the ROS node and :func:`plan_route` both use it.
+:func:`plan_route` is the paper's simulation: ideal tracking, each
+optimisation starting from the second node of the previous one, until the
+vehicle stops at the end of the road.  Its memory grows only with the output
+profile.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Callable
+
+import numpy as np
+
+from ms_speed_planner import sickness as ms
+from ms_speed_planner.config import PlannerConfig
+from ms_speed_planner.cost import weights_from_config
+from ms_speed_planner.errors import InputError
+from ms_speed_planner.evaluation import ProfileEvaluation, evaluate_profile
+from ms_speed_planner.ocp import IX_A, IX_V, N_X, Limits, OcpSolution, SpeedOptimizer
+from ms_speed_planner.road import Road
+from ms_speed_planner.vehicle import (braking_envelope, curve_speed_limit, final_stop,
+                                      final_stop_distance_m)
+
+ENVELOPE_STEP_M = 5.0
+"""Grid of the braking envelope [m]."""
+
+
+def sickness_params(config: PlannerConfig) -> ms.SicknessParams:
+    """Return the UniPG parameters of a configuration (defaults for the rest)."""
+    return ms.SicknessParams(mu_s=config.ms_time_constant_s, gain=config.ms_gain,
+                             susceptibility=config.susceptibility)
+
+
+def limits_from_config(config: PlannerConfig) -> Limits:
+    """Return the solve limits of a configuration."""
+    return Limits(a_max_mps2=config.a_max_mps2, j_max_mps3=config.j_max_mps3, v_min_mps=config.v_min_mps)
+
+
+class HorizonPlanner:
+    """
+    One road, one optimiser: builds each horizon's window and solves it.
+
+    Parameters
+    ----------
+    road : Road
+        The road ahead; replace with :meth:`set_road`.
+    config : PlannerConfig
+        Structural values (horizon, solver) are read here once; tunable
+        values are read again at every :meth:`solve` from the config passed.
+    """
+
+    def __init__(self, road: Road, config: PlannerConfig) -> None:
+        self.optimizer = SpeedOptimizer(horizon_steps=config.horizon_steps, solver=config.solver,
+                                        sickness=sickness_params(config))
+        self.step_time_s = config.step_time_s
+        self._envelope_key = None
+        self.set_road(road, config)
+
+    def set_road(self, road: Road, config: PlannerConfig) -> None:
+        """Use a new road from now on (the warm start is dropped, MS state is the caller's)."""
+        self.road = road
+        self.optimizer.reset()
+        self._envelope_key = None
+        self._update_envelope(config)
+
+    def _update_envelope(self, config: PlannerConfig) -> None:
+        key = (config.v_max_mps, config.v_min_mps, config.a_max_mps2)
+        if key == self._envelope_key:
+            return
+        length = self.road.length_m
+        s = np.linspace(0.0, length, max(2, int(np.ceil(length / ENVELOPE_STEP_M)) + 1))
+        v_lim = np.minimum(self.speed_bound(s, config), curve_speed_limit(
+            self.road.curvature(s), a_max_mps2=0.95 * config.a_max_mps2, v_max_mps=config.v_max_mps))
+        v_lim[-1] = config.v_min_mps
+        # half the acceleration bound: leaves room for the jerk ramps and the lateral share
+        self._env_s = s
+        self._env_v = braking_envelope(s, v_lim, decel_mps2=0.5 * config.a_max_mps2)
+        self._envelope_key = key
+
+    def speed_bound(self, s_m: np.ndarray, config: PlannerConfig) -> np.ndarray:
+        """Return min(road speed limit, v_max) at ``s_m`` [m/s]."""
+        return np.minimum(self.road.speed_limit(np.clip(s_m, 0.0, self.road.length_m)), config.v_max_mps)
+
+    def window(self, s0_m: float, v0_mps: float, config: PlannerConfig) -> tuple[float, np.ndarray, np.ndarray]:
+        """
+        Return (ds, curvature, v_max) at the horizon nodes starting at ``s0_m``.
+
+        Beyond the end of the road (and over the last final-stop distance)
+        the curvature is 0 and v_max = v_min, so the plan slows to v_min there.
+        """
+        self._update_envelope(config)
+        n = self.optimizer.horizon_steps
+        ds = max(v0_mps, config.v_min_mps) * self.step_time_s
+        s = s0_m + ds * np.arange(n + 1)
+        length = self.road.length_m
+        rho = np.where(s <= length, self.road.curvature(np.minimum(s, length)), 0.0)
+        vmax = self.speed_bound(s, config)
+        stop_zone = length - final_stop_distance_m(config.v_min_mps, a_max_mps2=config.a_max_mps2,
+                                                   j_max_mps3=config.j_max_mps3)
+        vmax = np.where(s >= stop_zone, config.v_min_mps, vmax)
+        vmax[-1] = min(vmax[-1], float(np.interp(s[-1], self._env_s, self._env_v)))
+        return ds, rho, vmax
+
+    def solve(self, s0_m: float, x0: np.ndarray, config: PlannerConfig) -> tuple[float, np.ndarray, OcpSolution]:
+        """
+        Solve the horizon from road position ``s0_m`` and state ``x0``; return (ds, rho, solution).
+        """
+        ds, rho, vmax = self.window(s0_m, float(x0[IX_V]), config)
+        sol = self.optimizer.solve(x0=x0, ds_m=ds, curvature_1pm=rho, v_max_mps=vmax,
+                                   weights=weights_from_config(config), limits=limits_from_config(config),
+                                   susceptibility=config.susceptibility, max_iter=config.max_iter,
+                                   timeout_s=config.solve_timeout_s)
+        return ds, rho, sol
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanResult:
+    """
+    A whole-road plan: one row per tick, then the final stop.
+
+    Attributes
+    ----------
+    t_s, s_m, x_m, y_m, v_mps, a_t_mps2, a_n_mps2, j_mps3, curvature_1pm : numpy.ndarray
+        The driven profile (time, arc length, position, speed, accelerations, jerk, curvature).
+    evaluation : ProfileEvaluation
+        h, MSI and ISO MSI of the profile (:func:`ms_speed_planner.evaluation.evaluate_profile`).
+    ticks : int
+        Number of NMPC solves.
+    solver_failures : int
+        Solves that did not converge (a fallback was used).
+    solve_time_s : numpy.ndarray
+        Wall time of each solve [s].
+    iterations : numpy.ndarray
+        Solver iterations of each solve.
+    max_constraint_violation : float
+        Largest excess over |a| <= a_max [m/s^2], |j| <= j_max [m/s^3] and the speed bounds [m/s].
+    wall_time_s : float
+        Wall time of the whole plan [s].
+    """
+
+    t_s: np.ndarray
+    s_m: np.ndarray
+    x_m: np.ndarray
+    y_m: np.ndarray
+    v_mps: np.ndarray
+    a_t_mps2: np.ndarray
+    a_n_mps2: np.ndarray
+    j_mps3: np.ndarray
+    curvature_1pm: np.ndarray
+    evaluation: ProfileEvaluation
+    ticks: int
+    solver_failures: int
+    solve_time_s: np.ndarray
+    iterations: np.ndarray
+    max_constraint_violation: float
+    wall_time_s: float
+
+    @property
+    def travel_time_s(self) -> float:
+        """Time from start to stop [s]."""
+        return float(self.t_s[-1] - self.t_s[0])
+
+    @property
+    def distance_m(self) -> float:
+        """Distance driven [m]."""
+        return float(self.s_m[-1] - self.s_m[0])
+
+    def summary(self) -> dict:
+        """Return the summary.json content (SI units in the keys)."""
+        ms_ = self.solve_time_s * 1e3
+        return {
+            "travel_time_s": self.travel_time_s,
+            "distance_m": self.distance_m,
+            "msi_max_pct": self.evaluation.msi_max_pct,
+            "msi_iso_max_pct": self.evaluation.msi_iso_max_pct,
+            "msi_final_pct": self.evaluation.msi_final_pct,
+            "ticks": self.ticks,
+            "solver_failures": self.solver_failures,
+            "solve_ms": {"median": float(np.median(ms_)), "p95": float(np.percentile(ms_, 95)),
+                         "p99": float(np.percentile(ms_, 99)), "max": float(np.max(ms_))},
+            "iterations_median": float(np.median(self.iterations)),
+            "max_constraint_violation": self.max_constraint_violation,
+            "wall_time_s": self.wall_time_s,
+        }
+
+
+def plan_route(road: Road, config: PlannerConfig, *,
+               progress: Callable[[float, float], None] | None = None,
+               max_ticks: int | None = None) -> PlanResult:
+    """
+    Plan the speed along the whole road with ideal tracking (the paper's simulation).
+
+    The trip starts at v_min with a = 0 and zero MSI and ends stopped at the
+    last metre: once the remaining road is the final-stop distance the
+    smooth stop of :func:`ms_speed_planner.vehicle.final_stop` is appended.
+
+    Parameters
+    ----------
+    road : Road
+        The road.
+    config : PlannerConfig
+        Cost, weights, limits and optimiser settings.
+    progress : callable, optional
+        Called as ``progress(s_m, length_m)`` after each tick.
+    max_ticks : int, optional
+        Safety bound on the number of solves (default: from the road length).
+
+    Raises
+    ------
+    InputError
+        The road is shorter than one step at v_min.
+    """
+    length = road.length_m
+    d_stop = final_stop_distance_m(config.v_min_mps, a_max_mps2=config.a_max_mps2,
+                                   j_max_mps3=config.j_max_mps3)
+    if length < config.v_min_mps * config.step_time_s + d_stop:
+        raise InputError(f"road {road.source} is {length:.2f} m long: shorter than one step at v_min plus "
+                         f"the final stop ({config.v_min_mps * config.step_time_s + d_stop:.2f} m)")
+    wall0 = time.perf_counter()
+    planner = HorizonPlanner(road, config)
+    x = np.zeros(N_X)
+    x[IX_V] = config.v_min_mps
+    s, t = 0.0, 0.0
+    rows = []  # (t, s, v, a_t, a_n, j, rho)
+    solve_times, iters, failures = [], [], 0
+    limit = max_ticks if max_ticks is not None else int(20 * length / (config.v_min_mps * config.step_time_s)) + 100
+    violation = 0.0
+    while len(rows) < limit:
+        ds, rho, sol = planner.solve(s, x, config)
+        solve_times.append(sol.solve_time_s)
+        iters.append(sol.iterations)
+        failures += 0 if sol.success else 1
+        v, a = float(x[IX_V]), float(x[IX_A])
+        rows.append((t, s, v, a, v * v * rho[0], float(sol.j_mps3[0]), rho[0]))
+        vbound = float(planner.speed_bound(np.array([s]), config)[0])
+        violation = max(violation, np.hypot(a, v * v * rho[0]) - config.a_max_mps2,
+                        abs(sol.j_mps3[0]) - config.j_max_mps3, v - max(vbound, config.v_min_mps),
+                        config.v_min_mps - v)
+        x = sol.states[1].copy()
+        s += ds
+        t += float(sol.t_s[1])
+        if progress is not None:
+            progress(min(s, length), length)
+        if length - s <= d_stop + 0.5 * ds and x[IX_V] <= config.v_min_mps * 1.05:
+            break
+        if s >= length:
+            break
+    # final smooth stop over the remaining road (v -> 0 at the last metre)
+    v_end = float(x[IX_V])
+    remaining = max(length - s, 0.0)
+    stop = final_stop(v_end, max(remaining, 1e-6), a_max_mps2=config.a_max_mps2, j_max_mps3=config.j_max_mps3)
+    tail_s = s + stop.s_m[1:]
+    rho_tail = road.curvature(np.minimum(tail_s, length))
+    arr = np.array(rows)
+    t_all = np.concatenate([arr[:, 0], t + stop.t_s[1:]])
+    s_all = np.concatenate([arr[:, 1], tail_s])
+    v_all = np.concatenate([arr[:, 2], stop.v_mps[1:]])
+    at_all = np.concatenate([arr[:, 3], stop.a_mps2[1:]])
+    an_all = np.concatenate([arr[:, 4], stop.v_mps[1:] ** 2 * rho_tail])
+    j_all = np.concatenate([arr[:, 5], stop.j_mps3[1:]])
+    rho_all = np.concatenate([arr[:, 6], rho_tail])
+    if stop.t_s.size > 1:
+        violation = max(violation, float(np.max(np.abs(stop.j_mps3)) - config.j_max_mps3),
+                        float(np.max(np.hypot(stop.a_mps2, stop.v_mps**2 * rho_tail)) - config.a_max_mps2))
+    x_all, y_all = road.position(np.minimum(s_all, length))
+    evaluation = evaluate_profile(t_all, at_all, an_all, sickness=sickness_params(config),
+                                  iso_filter=config.iso_filter, source=f"plan of {road.source}")
+    return PlanResult(t_s=t_all, s_m=s_all, x_m=np.asarray(x_all), y_m=np.asarray(y_all), v_mps=v_all,
+                      a_t_mps2=at_all, a_n_mps2=an_all, j_mps3=j_all, curvature_1pm=rho_all,
+                      evaluation=evaluation, ticks=len(rows), solver_failures=failures,
+                      solve_time_s=np.array(solve_times), iterations=np.array(iters),
+                      max_constraint_violation=max(violation, 0.0),
+                      wall_time_s=time.perf_counter() - wall0)
