@@ -115,9 +115,11 @@ def test_msdv_of_a_sinusoid(f_hz):
     assert dose[-1] == pytest.approx(expected, rel=0.01)
 
 
-def test_msdv_of_a_constant_is_exact():
+def test_msdv_of_a_constant_is_exact_and_the_rule_is_trapezoidal():
     t = np.linspace(0.0, 100.0, 11)
     np.testing.assert_allclose(iso2631.msdv(t, np.full(11, 0.4)), 0.4 * np.sqrt(t), rtol=1e-14)
+    # one step of 2 s from a_w = 1 to 3 m/s^2: (1 + 9) / 2 * 2 = 10 m^2/s^3
+    np.testing.assert_allclose(iso2631.msdv([0.0, 2.0], [1.0, 3.0]), [0.0, np.sqrt(10.0)], rtol=1e-15)
 
 
 @pytest.mark.parametrize("realisation", iso2631.REALISATIONS)
