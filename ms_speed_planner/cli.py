@@ -34,7 +34,8 @@ EVALUATION_COLUMNS = ("h", "msi_pct", "msi_iso_pct")
 
 # --- CSV files -------------------------------------------------------------------------------------
 
-def _read_csv(path: Path, kind: type[MsSpeedPlannerError] = ProfileError) -> tuple[list[str], list[list[str]]]:
+def _read_csv(path: Path, kind: type[MsSpeedPlannerError] = ProfileError
+              ) -> tuple[list[str], list[list[str]]]:
     """
     Read a comma-separated file with one header line into (header, rows of strings).
 
@@ -66,7 +67,8 @@ def _read_csv(path: Path, kind: type[MsSpeedPlannerError] = ProfileError) -> tup
     return header, rows
 
 
-def _column_index(path: Path, header: list[str], names, kind: type[MsSpeedPlannerError] = ProfileError) -> list[int]:
+def _column_index(path: Path, header: list[str], names,
+                  kind: type[MsSpeedPlannerError] = ProfileError) -> list[int]:
     """Return the positions of the columns ``names``, or raise naming the missing or repeated ones."""
     missing = [n for n in names if n not in header]
     if missing:
@@ -126,8 +128,8 @@ def _add_evaluate(subparsers) -> None:
         "evaluate",
         help="UniPG MSI and ISO 2631-1 MSI of a driven profile",
         description="Read a profile CSV with columns t_s [s], a_t_mps2 and a_n_mps2 [m/s^2] (other "
-                    "columns are kept, in order) and write the same rows with h [1], msi_pct [%%] "
-                    "and msi_iso_pct [%%] appended.")
+                    "columns are kept, in order) and write the same rows with h [1], msi_pct [%] "
+                    "and msi_iso_pct [%] appended.")
     p.add_argument("--input", required=True, type=Path, metavar="PROFILE.csv", help="profile to evaluate")
     p.add_argument("--output", required=True, type=Path, metavar="OUT.csv",
                    help="file to write (replaced only once complete)")

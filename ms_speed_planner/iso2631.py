@@ -13,8 +13,9 @@ Two realisations of Wf (``shared/design/model.md`` section 4):
 
 The dose is MSDV = sqrt(integral of a_w^2 dt) [m/s^1.5] and
 MSI_ISO = Km MSDV [%] with Km = 1/3 [% per m/s^1.5] for a mixed population
-of adults (ISO 2631-1:1997 clause 9 and Annex D). **Decision** (model.md section 4): in the planar car a_t and a_n
-are each weighted with Wf and the MSDV is that of the weighted vector.
+of adults (ISO 2631-1:1997 clause 9 and Annex D).  **Decision** (model.md
+section 4): in the planar car a_t and a_n are each weighted with Wf and the
+MSDV is that of the weighted vector.
 """
 
 from __future__ import annotations

@@ -43,7 +43,10 @@ _ELL_MIN_M = 2.0            # shortest curvature-averaging window [m]
 _ELL_MAX_M = 500.0          # longest curvature-averaging window [m]
 _ELL_SLOPE = 0.5            # how fast the window may grow along the road [m/m]
 _ELL_ITERATIONS = 3
-_DRIFT_FACTOR = 4.0         # drift-correction window / curvature window
+_DRIFT_FACTOR = 4.0         # cut-off length of the drift correction / curvature window
+_DRIFT_MIN_M = 10.0
+_DRIFT_MAX_M = 2000.0
+_KNOTS_PER_SCALE = 8.0
 _DEFAULT_WINDOW_M = 100.0
 
 
@@ -255,54 +258,106 @@ def _box(u: np.ndarray, cum_u: np.ndarray, cum: np.ndarray, width: np.ndarray) -
     return (np.interp(u + 0.5 * w, cum_u, cum) - np.interp(u - 0.5 * w, cum_u, cum)) / w
 
 
-def _smooth(x: np.ndarray, y: np.ndarray, smoothing_m: float) -> dict[str, np.ndarray]:
+def _drift_spline(u: np.ndarray, e: np.ndarray, scale_m: np.ndarray) -> np.ndarray:
+    """
+    Low-pass ``e(u)`` (complex) with a cubic smoothing spline of local cut-off length ``scale_m(u)``.
+
+    The local cut-off comes from the weights (w = du / scale^4 with lambda = 1),
+    so the result is a C2 spline however fast ``scale_m`` varies; the knots
+    are spaced in proportion to it, which keeps the banded system well
+    conditioned from metres to kilometres.
+    """
+    from scipy.interpolate import make_smoothing_spline
+
+    density = _KNOTS_PER_SCALE / scale_m
+    count = np.concatenate([[0.0], np.cumsum(0.5 * (density[1:] + density[:-1]) * np.diff(u))])
+    m = max(int(math.ceil(count[-1])), 4)
+    us = np.interp(np.linspace(0.0, count[-1], m + 1), count, u)
+    es = np.interp(us, u, e.real) + 1j * np.interp(us, u, e.imag)
+    du = np.gradient(us)
+    w = du / np.interp(us, u, scale_m) ** 4
+    sx = make_smoothing_spline(us, es.real, w=w, lam=1.0)
+    sy = make_smoothing_spline(us, es.imag, w=w, lam=1.0)
+    return sx(u) + 1j * sy(u)
+
+
+def _spread_turn(u: np.ndarray, theta_r: np.ndarray, ell: np.ndarray) -> np.ndarray:
+    """
+    Heading at the nodes ``u`` after spreading each cell's turn uniformly over a window ``ell``.
+
+    Cell j (between nodes j and j+1) turns by dtheta_j; that turn is spread
+    uniformly over [m_j - ell_j/2, m_j + ell_j/2] around the cell middle m_j
+    (the window of the cell, not of the receiving point, so that the total
+    turn is kept exactly whatever ``ell`` does).  The heading is then a sum of
+    ramps, evaluated exactly with sorted running sums.
+    """
+    dtheta = np.diff(theta_r)
+    mid = 0.5 * (u[1:] + u[:-1])
+    width = np.maximum(0.5 * (ell[1:] + ell[:-1]), 1e-9)
+    slope = dtheta / width
+
+    def ramps(start: np.ndarray) -> np.ndarray:
+        order = np.argsort(start, kind="stable")
+        a = start[order]
+        c = slope[order]
+        cum_c = np.concatenate([[0.0], np.cumsum(c)])
+        cum_ca = np.concatenate([[0.0], np.cumsum(c * a)])
+        k = np.searchsorted(a, u, side="right")
+        return u * cum_c[k] - cum_ca[k]
+
+    return theta_r[0] + ramps(mid - 0.5 * width) - ramps(mid + 0.5 * width)
+
+
+def _smooth(x: np.ndarray, y: np.ndarray, smoothing_m: float, rule: str = "dev") -> dict[str, np.ndarray]:
     """Turn a cleaned polyline into dense tables (see the module docstring)."""
     p = np.column_stack([x, y])
     seg_len = np.hypot(np.diff(x), np.diff(y))
     max_shift = 0.25 * np.minimum(seg_len[:-1], seg_len[1:])
     pieces = _fit_corners(p, max_shift_m=max_shift) if len(x) > 2 else _round_corners(p)
     total = pieces.total
-    n = max(int(math.ceil(total / _GRID_M)), 2, int(math.ceil(total / _GRID_M)))
-    n = min(n, _MAX_GRID_POINTS)
+    n = min(max(int(math.ceil(total / _GRID_M)), 2), _MAX_GRID_POINTS)
     u = np.linspace(0.0, total, n + 1)
     h = u[1] - u[0]
-    rx, ry, _ = pieces.evaluate(u)
-    bu, bth = pieces.heading_breaks()
-    to_end = 2.0 * np.minimum(u, total - u)
+    rx, ry, theta_r = pieces.evaluate(u)
+    r = rx + 1j * ry
+    to_end = np.maximum(np.minimum(u, total - u), h)
 
-    # curvature averaged over a window ell(u) chosen from the curvature itself
-    ell = np.full_like(u, _ELL_MIN_M)
-    kappa = None
-    for _ in range(_ELL_ITERATIONS):
-        if kappa is not None:
-            want = np.sqrt(24.0 * smoothing_m / np.maximum(np.abs(kappa), 1e-12))
-            ell = np.clip(want, _ELL_MIN_M, _ELL_MAX_M)
+    def limit(ell):
+        ell = np.clip(ell, _ELL_MIN_M, _ELL_MAX_M)
+        return _lipschitz_min(np.minimum(ell, to_end), h, _ELL_SLOPE)
+
+    def curve(ell):
+        theta = _spread_turn(u, theta_r, ell)
+        dth = np.diff(theta)
+        step = h * _sinc(0.5 * dth) * np.exp(1j * (theta[:-1] + 0.5 * dth))
+        c = complex(x[0], y[0]) + np.concatenate([[0.0], np.cumsum(step)])
+        return theta, c
+
+    # first guess: the clothoid rule ell = sqrt(24 delta / |kappa|) on curvature averaged at vertex scale
+    seg_u = np.concatenate([[0.0], np.cumsum(seg_len)]) * (total / seg_len.sum())
+    local = seg_len[np.clip(np.searchsorted(seg_u, u, side="right") - 1, 0, len(seg_len) - 1)]
+    theta, _ = curve(limit(2.0 * local))
+    k0 = np.gradient(theta, h)
+    ell = limit(np.sqrt(24.0 * smoothing_m / np.maximum(np.abs(k0), 1e-12)))
+    hist = []
+    for it in range(_ELL_ITERATIONS + 1):
+        theta, c = curve(ell)
+        kappa = np.gradient(theta, h)
+        f = c + _drift_spline(u, r - c, np.clip(_DRIFT_FACTOR * ell, _DRIFT_MIN_M, _DRIFT_MAX_M))
+        dev = np.abs(f - r)
+        hist.append((float(dev.max()), float(np.abs(kappa).max())))
+        if it == _ELL_ITERATIONS:
+            break
+        if rule == "dev":
+            ratio = np.sqrt(smoothing_m / np.maximum(dev, 1e-9))
+            ell = limit(ell * np.clip(ratio, 0.6, 1.6))
         else:
-            ell = np.full_like(u, min(_ELL_MAX_M, max(_ELL_MIN_M, float(np.median(seg_len)))))
-        ell = _lipschitz_min(np.minimum(ell, np.maximum(to_end, h)), h, _ELL_SLOPE)
-        kappa = (np.interp(u + 0.5 * ell, bu, bth) - np.interp(u - 0.5 * ell, bu, bth)) / ell
-
-    # integrate the smoothed curvature
-    theta = bth[1] + np.concatenate([[0.0], np.cumsum(0.5 * (kappa[1:] + kappa[:-1]) * h)])
-    dth = np.diff(theta)
-    step = h * _sinc(0.5 * dth) * np.exp(1j * (theta[:-1] + 0.5 * dth))
-    c = complex(x[0], y[0]) + np.concatenate([[0.0], np.cumsum(step)])
-
-    # remove the slow drift of the integrated curve from the rounded polyline
-    e = (rx + 1j * ry) - c
-    big = np.minimum(_DRIFT_FACTOR * ell, to_end)
-    for _ in range(3):
-        cum = np.concatenate([[0.0], np.cumsum(0.5 * (e[1:] + e[:-1]) * h)])
-        e = (np.interp(u + 0.5 * big, u, cum.real) - np.interp(u - 0.5 * big, u, cum.real)
-             + 1j * (np.interp(u + 0.5 * big, u, cum.imag) - np.interp(u - 0.5 * big, u, cum.imag))) \
-            / np.maximum(big, 1e-9)
-        e = np.where(big > h, e, (rx + 1j * ry) - c)
-    f = c + e
+            ell = limit(np.sqrt(24.0 * smoothing_m / np.maximum(np.abs(kappa), 1e-12)))
     ds = np.abs(np.diff(f))
     s = np.concatenate([[0.0], np.cumsum(ds)])
     g = np.gradient(f, s)
     heading = np.unwrap(np.angle(g))
     curv = np.gradient(heading, s)
     vertex_s = np.interp(np.concatenate([[0.0], pieces.mid_u, [total]]), u, s)
-    return {"s": s, "x": f.real, "y": f.imag, "heading": heading, "kappa": curv,
-            "vertex_s": vertex_s, "u": u, "rx": rx, "ry": ry, "kappa_s": kappa, "ell": ell}
+    return {"s": s, "x": f.real, "y": f.imag, "heading": heading, "kappa": curv, "hist": hist,
+            "vertex_s": vertex_s, "u": u, "rx": rx, "ry": ry, "kappa_s": kappa, "ell": ell, "dev": dev}

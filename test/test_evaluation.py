@@ -38,6 +38,16 @@ def test_shapes_and_summary_figures_are_consistent():
         assert type(value) is float
 
 
+def test_maximum_and_final_msi_differ_once_the_stimulus_stops():
+    t, a_t, a_n = _profile(seed=4)
+    quiet = t > 300.0
+    a_t[quiet], a_n[quiet] = 0.0, 0.0
+    ev = evaluate_profile(t, a_t, a_n, sickness=sickness.SicknessParams(mu_s=60.0))
+    assert ev.msi_max_pct == ev.msi_pct.max() > 1.5 * ev.msi_final_pct
+    assert ev.msi_final_pct == ev.msi_pct[-1]
+    assert ev.msi_iso_max_pct == ev.msi_iso_pct[-1]   # the ISO dose never decreases
+
+
 def test_msi_is_that_of_sickness_simulate_and_iso_that_of_iso2631():
     t, a_t, a_n = _profile(seed=1)
     ev = evaluate_profile(list(t), list(a_t), list(a_n))   # sequences are accepted too
