@@ -1,0 +1,108 @@
+"""
+Output files of a plan: ``profile.csv``, ``summary.json`` and ``profile.png``.
+
+Written all or nothing: into a temporary directory beside the target, then
+moved into place, so a failed or interrupted run never leaves a half-written
+output directory.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import dataclasses
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from ms_speed_planner.config import PlannerConfig
+from ms_speed_planner.errors import InputError
+from ms_speed_planner.planner import PlanResult
+
+PROFILE_COLUMNS = ("t_s", "s_m", "x_m", "y_m", "v_mps", "a_t_mps2", "a_n_mps2", "j_mps3", "curvature_1pm",
+                   "h", "msi_pct", "msi_iso_pct")
+"""Columns of ``profile.csv``, one row per tick (then the final stop)."""
+
+
+@contextlib.contextmanager
+def atomic_directory(path: str | os.PathLike, *, overwrite: bool = False) -> Iterator[Path]:
+    """
+    Yield a temporary directory that becomes ``path`` when the block succeeds.
+
+    Parameters
+    ----------
+    path : path-like
+        The directory to create.
+    overwrite : bool
+        Replace an existing directory (else it is an error).
+
+    Raises
+    ------
+    InputError
+        ``path`` exists and ``overwrite`` is false, or its parent cannot be written.
+    """
+    target = Path(path)
+    if target.exists() and not overwrite:
+        raise InputError(f"{target}: output directory exists already (choose another --out or remove it)")
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp"))
+    except OSError as exc:
+        raise InputError(f"{target}: cannot create the output directory ({exc.strerror})") from None
+    try:
+        yield tmp
+        if target.exists():
+            shutil.rmtree(target)
+        os.replace(tmp, target)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def profile_table(result: PlanResult) -> np.ndarray:
+    """Return the profile as an array with the :data:`PROFILE_COLUMNS` as columns."""
+    ev = result.evaluation
+    return np.column_stack([result.t_s, result.s_m, result.x_m, result.y_m, result.v_mps, result.a_t_mps2,
+                            result.a_n_mps2, result.j_mps3, result.curvature_1pm, ev.h, ev.msi_pct,
+                            ev.msi_iso_pct])
+
+
+def plan_summary(result: PlanResult, *, config: PlannerConfig, route: str) -> dict:
+    """Return the content of ``summary.json``: the plan's summary, the route and the settings."""
+    return {**result.summary(), "route": route, "cost": config.cost, "config": dataclasses.asdict(config)}
+
+
+def write_plan(result: PlanResult, out_dir: str | os.PathLike, *, config: PlannerConfig, route: str,
+               plot: bool = True, overwrite: bool = False) -> Path:
+    """
+    Write ``profile.csv``, ``summary.json`` and (with ``plot``) ``profile.png`` into ``out_dir``.
+
+    Returns
+    -------
+    pathlib.Path
+        The output directory.
+    """
+    with atomic_directory(out_dir, overwrite=overwrite) as tmp:
+        table = profile_table(result)
+        with open(tmp / "profile.csv", "w", newline="", encoding="utf-8") as fh:
+            writer = csv.writer(fh, lineterminator="\n")
+            writer.writerow(PROFILE_COLUMNS)
+            writer.writerows([f"{v:.9g}" for v in row] for row in table)
+        summary = plan_summary(result, config=config, route=route)
+        (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        if plot:
+            from ms_speed_planner.plotting import plot_plan
+
+            plot_plan(result, tmp / "profile.png", title=f"{route}: {config.cost}")
+    return Path(out_dir)
+
+
+def read_profile(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """Read a ``profile.csv`` back into ``{column: array}``."""
+    data = np.genfromtxt(path, delimiter=",", names=True)
+    return {name: np.asarray(data[name]) for name in data.dtype.names}
