@@ -32,7 +32,11 @@ from ms_speed_planner.errors import SolverError
 from ms_speed_planner.vehicle import deceleration_profile
 
 N_X = 2 + ms.N_STATES
-"""State size: v, a_t, then the UniPG states (:data:`ms_speed_planner.sickness.STATE_NAMES`)."""
+"""State size: v, a_t, then the UniPG states (:data:`ms_speed_planner.sickness.STATE_NAMES`).
+
+Inside the NLP the first state is b = v^2 [m^2/s^2] instead of v (as in Lipp &
+Boyd's minimum-time speed planning): db/ds = 2 a_t is linear, so RK4 cannot
+be exploited near v -> 0, where steps of dv/ds = a_t/v are singular."""
 IX_V, IX_A, IX_MSI = 0, 1, 2 + ms.MSI_INDEX
 
 
@@ -132,12 +136,13 @@ class SpeedOptimizer:
     def _build(self, n: int, solver: str, params: ms.SicknessParams) -> None:
         ms_dyn = ms.casadi_space_dynamics(params)
         x, j, rho, p_s = ca.SX.sym("x", N_X), ca.SX.sym("j"), ca.SX.sym("rho"), ca.SX.sym("P")
-        v, a_t = x[IX_V], x[IX_A]
-        dms, h = ms_dyn(x[2:], a_t, v**2 * rho, v, p_s)
-        f = ca.Function("f", [x, j, rho, p_s], [ca.vertcat(a_t / v, j / v, dms)])
+        b, a_t = x[IX_V], x[IX_A]  # b = v^2
+        v = ca.sqrt(ca.fmax(b, 1e-2))  # RK4 stages may step below the node bound b >= v_min^2
+        dms, h = ms_dyn(x[2:], a_t, b * rho, v, p_s)
+        f = ca.Function("f", [x, j, rho, p_s], [ca.vertcat(2.0 * a_t, j / v, dms)])
         h_fun = ca.Function("h", [x], [ms.conflict_from_state(x[2:], params)])
 
-        ds, p_sus = ca.SX.sym("ds"), ca.SX.sym("P")
+        ds, p_sus = ca.SX.sym("ds"), ca.SX.sym("P")  # symbols of one RK4 step
         rho_k, rho_k1 = ca.SX.sym("rho_k"), ca.SX.sym("rho_k1")
         k1 = f(x, j, rho_k, p_sus)
         rho_mid = 0.5 * (rho_k + rho_k1)
@@ -148,31 +153,32 @@ class SpeedOptimizer:
                           [x + ds / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
 
         w = ca.SX.sym("w", 5)
-        a_n = v**2 * rho
+        a_n = b * rho
         node_cost = ca.Function("l", [x, rho, w], [stage_cost(w, v, 0.0, a_t, a_n, h_fun(x), x[IX_MSI])])
 
-        # parameters: x0, ds, rho(N+1), w(5), a_max, P
+        # parameters: x0, ds(N), rho(N+1), w(5), a_max, P
         xs = [ca.SX.sym(f"x{k}", N_X) for k in range(n + 1)]
         us = [ca.SX.sym(f"u{k}") for k in range(n)]
         p_x0 = ca.SX.sym("x0", N_X)
         p_rho = ca.SX.sym("rho", n + 1)
         p_a = ca.SX.sym("a_max")
-        params_vec = ca.vertcat(p_x0, ds, p_rho, w, p_a, p_sus)
+        p_ds = ca.SX.sym("ds", n)
+        params_vec = ca.vertcat(p_x0, p_ds, p_rho, w, p_a, p_sus)
         decision, g, obj = [], [], 0
         def accel(k):  # sqrt(a_t^2 + a_n^2) <= a_max, squared; node 0 is the given state
-            return xs[k][IX_A] ** 2 + (xs[k][IX_V] ** 2 * p_rho[k]) ** 2 - p_a**2
+            return xs[k][IX_A] ** 2 + (xs[k][IX_V] * p_rho[k]) ** 2 - p_a**2
 
         # stage by stage (fatrop's structure detection): dynamics first, then the path constraint
         kinds = []
         for k in range(n):
             decision += [xs[k], us[k]]
-            g.append(rk4(xs[k], us[k], p_rho[k], p_rho[k + 1], ds, p_sus) - xs[k + 1])
+            g.append(rk4(xs[k], us[k], p_rho[k], p_rho[k + 1], p_ds[k], p_sus) - xs[k + 1])
             kinds += [0.0] * N_X
             if k > 0:
                 g.append(accel(k))
                 kinds.append(1.0)
             # trapezoid in s for the state terms, the jerk over the step (model.md section 5)
-            obj += ds * (0.5 * (node_cost(xs[k], p_rho[k], w) + node_cost(xs[k + 1], p_rho[k + 1], w))
+            obj += p_ds[k] * (0.5 * (node_cost(xs[k], p_rho[k], w) + node_cost(xs[k + 1], p_rho[k + 1], w))
                          + w[1] * us[k] ** 2)
         decision.append(xs[n])
         g.append(accel(n))
@@ -211,7 +217,7 @@ class SpeedOptimizer:
         self._warm = None
         self._last = None
 
-    def solve(self, *, x0: np.ndarray, ds_m: float, curvature_1pm: np.ndarray, v_max_mps: np.ndarray,
+    def solve(self, *, x0: np.ndarray, ds_m: np.ndarray, curvature_1pm: np.ndarray, v_max_mps: np.ndarray,
               weights: StageWeights, limits: Limits, susceptibility: float = 0.85,
               max_iter: int = 200, timeout_s: float = 1.0) -> OcpSolution:
         """
@@ -221,8 +227,9 @@ class SpeedOptimizer:
         ----------
         x0 : numpy.ndarray
             State at the start (v [m/s], a_t [m/s^2], UniPG states), shape (N_X,).
-        ds_m : float
-            Step [m] (model.md: v0 * 0.5 s).
+        ds_m : numpy.ndarray
+            Length of each of the N steps [m] (see
+            :meth:`ms_speed_planner.planner.HorizonPlanner.window`).
         curvature_1pm, v_max_mps : numpy.ndarray
             Curvature [1/m] and speed bound [m/s] at the N+1 nodes; beyond the
             end of the road the caller gives rho = 0 and v_max = v_min.
@@ -246,14 +253,16 @@ class SpeedOptimizer:
         x0 = np.asarray(x0, dtype=float)
         rho = np.asarray(curvature_1pm, dtype=float)
         vmax = np.asarray(v_max_mps, dtype=float)
+        ds_m = np.broadcast_to(np.asarray(ds_m, dtype=float), (n,))
         if x0.shape != (N_X,) or rho.shape != (n + 1,) or vmax.shape != (n + 1,):
             raise SolverError(f"solve() needs x0 of {N_X} entries and {n + 1} curvature/v_max values, got "
                               f"{x0.shape}, {rho.shape}, {vmax.shape}")
-        if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(rho)) and ds_m > 0 and np.isfinite(ds_m)):
-            raise SolverError("solve() got a non-finite state or curvature, or ds_m <= 0")
+        if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(rho)) and np.all(np.isfinite(ds_m))
+                and np.all(ds_m > 0)):
+            raise SolverError("solve() got a non-finite state or curvature, or a step ds_m <= 0")
         x0 = x0.copy()
         x0[IX_V] = max(x0[IX_V], limits.v_min_mps)
-        s_nodes = ds_m * np.arange(n + 1)
+        s_nodes = np.concatenate([[0.0], np.cumsum(ds_m)])
         # A speed bound below what braking from x0 can reach would make the problem
         # infeasible; raise it to that reachable speed (the plan then brakes hardest).
         v_reach, _, _ = deceleration_profile(x0[IX_V], x0[IX_A], s_nodes, decel_mps2=0.9 * limits.a_max_mps2,
@@ -264,13 +273,13 @@ class SpeedOptimizer:
 
         lbx = np.full((n + 1, self._stage), -np.inf)
         ubx = np.full((n + 1, self._stage), np.inf)
-        lbx[:, IX_V], ubx[:, IX_V] = limits.v_min_mps, vmax
+        lbx[:, IX_V], ubx[:, IX_V] = limits.v_min_mps**2, vmax**2
         lbx[:, N_X], ubx[:, N_X] = -limits.j_max_mps3, limits.j_max_mps3
-        lbx[0, :N_X] = ubx[0, :N_X] = x0
+        lbx[0, :N_X] = ubx[0, :N_X] = _internal(x0)
         lbx, ubx = lbx.ravel()[: self._n_dec], ubx.ravel()[: self._n_dec]
         lbg = np.where(self._g_kind == 0, 0.0, -np.inf)
         ubg = np.zeros(self._n_g)
-        p = np.concatenate([x0, [ds_m], rho, weights.as_array(), [limits.a_max_mps2, susceptibility]])
+        p = np.concatenate([x0, ds_m, rho, weights.as_array(), [limits.a_max_mps2, susceptibility]])
 
         guess = self._initial_guess(x0, vmax, ds_m)
         args = dict(x0=guess["x"], p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
@@ -319,50 +328,59 @@ class SpeedOptimizer:
         n, st = self.horizon_steps, self._stage
         if self._warm is not None:
             z = np.concatenate([self._warm["x"][st:], self._warm["x"][-st:]])[: self._n_dec].copy()
-            z[:N_X] = x0
+            z[:N_X] = _internal(x0)
             lam_x = np.concatenate([self._warm["lam_x"][st:], self._warm["lam_x"][-st:]])[: self._n_dec]
             lg = self._warm["lam_g"]  # [dyn_0, (dyn_k, acc_k) for k = 1..N-1, acc_N]
             lam_g = np.concatenate([lg[N_X:2 * N_X], lg[2 * N_X + 1:-1], lg[-(N_X + 2):]])
             return {"x": z, "lam_x": lam_x, "lam_g": lam_g}
         z = np.zeros((n + 1, st))
-        z[:, :N_X] = x0
-        z[:, IX_V] = np.minimum(x0[IX_V], vmax)
+        z[:, :N_X] = _internal(x0)
+        z[:, IX_V] = np.minimum(x0[IX_V], vmax) ** 2
         z[:, IX_A] = 0.0
         return {"x": z.ravel()[: self._n_dec]}
 
-    def _unpack(self, z: np.ndarray, rho: np.ndarray, ds_m: float, success: bool, status: str,
+    def _unpack(self, z: np.ndarray, rho: np.ndarray, ds_m: np.ndarray, success: bool, status: str,
                 fallback: str, iters: int, elapsed: float) -> OcpSolution:
         n, st = self.horizon_steps, self._stage
         full = np.concatenate([z, np.zeros(1)]).reshape(n + 1, st)
         states = full[:, :N_X].copy()
+        states[:, IX_V] = np.sqrt(np.maximum(states[:, IX_V], 0.0))
         jerk = full[:n, N_X].copy()
         v = states[:, IX_V]
         inv_v = 1.0 / v
         t = np.concatenate([[0.0], np.cumsum(0.5 * ds_m * (inv_v[1:] + inv_v[:-1]))])
+        s = np.concatenate([[0.0], np.cumsum(ds_m)])
         h = np.array([float(ms.conflict_from_state(states[k, 2:], self.sickness)) for k in range(n + 1)])
-        return OcpSolution(s_m=ds_m * np.arange(n + 1), t_s=t, v_mps=v.copy(), a_t_mps2=states[:, IX_A].copy(),
+        return OcpSolution(s_m=s, t_s=t, v_mps=v.copy(), a_t_mps2=states[:, IX_A].copy(),
                            a_n_mps2=v**2 * rho, j_mps3=jerk, h=h, msi_pct=states[:, IX_MSI].copy(),
                            states=states, success=success, status=status, fallback=fallback,
                            iterations=iters, solve_time_s=elapsed)
 
-    def _fallback(self, x0: np.ndarray, rho: np.ndarray, ds_m: float, limits: Limits, status: str,
+    def _fallback(self, x0: np.ndarray, rho: np.ndarray, ds_m: np.ndarray, limits: Limits, status: str,
                   iters: int, elapsed: float) -> OcpSolution:
         n, st = self.horizon_steps, self._stage
         last = self._last
         if last is not None and np.allclose(last.states[1, :2], x0[:2], rtol=1e-3, atol=1e-3):
             # previous plan shifted by one step, its last node repeated
-            z_prev = np.concatenate([last.states, np.r_[last.j_mps3, 0.0][:, None]], axis=1).ravel()
+            z_prev = np.concatenate([_internal(last.states), np.r_[last.j_mps3, 0.0][:, None]], axis=1).ravel()
             z = np.concatenate([z_prev[st:], z_prev[-st:]])[: self._n_dec].copy()
-            z[:N_X] = x0
+            z[:N_X] = _internal(x0)
             sol = self._unpack(z, rho, ds_m, False, status, "shifted", iters, elapsed)
         else:
-            s_nodes = ds_m * np.arange(n + 1)
+            s_nodes = np.concatenate([[0.0], np.cumsum(ds_m)])
             v, a, j = deceleration_profile(x0[IX_V], x0[IX_A], s_nodes, decel_mps2=0.5 * limits.a_max_mps2,
                                            j_max_mps3=limits.j_max_mps3, v_min_mps=limits.v_min_mps)
             states = np.tile(x0, (n + 1, 1))
             states[:, IX_V], states[:, IX_A] = v, a
-            z = np.concatenate([states, np.r_[j[:n], 0.0][:, None]], axis=1).ravel()[: self._n_dec]
+            z = np.concatenate([_internal(states), np.r_[j[:n], 0.0][:, None]], axis=1).ravel()[: self._n_dec]
             sol = self._unpack(z, rho, ds_m, False, status, "deceleration", iters, elapsed)
         self._last = sol
         self._warm = None
         return sol
+
+
+def _internal(states: np.ndarray) -> np.ndarray:
+    """Return states (one or many rows) with v replaced by b = v^2, the NLP's first state."""
+    out = np.array(states, dtype=float)
+    out[..., IX_V] = out[..., IX_V] ** 2
+    return out

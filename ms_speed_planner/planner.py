@@ -2,7 +2,7 @@
 Receding-horizon speed planning along a whole road (model.md section 6).
 
 :class:`HorizonPlanner` turns a road position and a vehicle state into one
-NMPC solve (the road window at the nodes s0 + k ds, ds = v0 * step_time_s,
+NMPC solve (the road window at the nodes of the horizon, ds_k = v_k * step_time_s,
 with the speed bounds, the end-of-road stop and a braking envelope for the
 horizon's last node); the ROS node and :func:`plan_route` both use it.
 :func:`plan_route` is the paper's simulation: ideal tracking, each
@@ -25,12 +25,22 @@ from ms_speed_planner.cost import weights_from_config
 from ms_speed_planner.errors import InputError
 from ms_speed_planner.evaluation import ProfileEvaluation, evaluate_profile
 from ms_speed_planner.ocp import IX_A, IX_V, N_X, Limits, OcpSolution, SpeedOptimizer
-from ms_speed_planner.road import Road
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ms_speed_planner.road import Road
 from ms_speed_planner.vehicle import (braking_envelope, curve_speed_limit, final_stop,
                                       final_stop_distance_m)
 
 ENVELOPE_STEP_M = 5.0
 """Grid of the braking envelope [m]."""
+STOP_DECEL_SHARE = 0.5
+"""Share of a_max used by the braking envelope and the end-of-road stop [1]."""
+
+
+def a_max_share(config: PlannerConfig) -> float:
+    """Return 2 d of the envelopes' v^2 = 2 d x, d = STOP_DECEL_SHARE * a_max [m/s^2]."""
+    return 2.0 * STOP_DECEL_SHARE * config.a_max_mps2
 
 
 def sickness_params(config: PlannerConfig) -> ms.SicknessParams:
@@ -68,6 +78,7 @@ class HorizonPlanner:
         """Use a new road from now on (the warm start is dropped, MS state is the caller's)."""
         self.road = road
         self.optimizer.reset()
+        self._previous = None  # (s_m, v_mps) of the last plan: the grid of the next one
         self._envelope_key = None
         self._update_envelope(config)
 
@@ -80,36 +91,65 @@ class HorizonPlanner:
         v_lim = np.minimum(self.speed_bound(s, config), curve_speed_limit(
             self.road.curvature(s), a_max_mps2=0.95 * config.a_max_mps2, v_max_mps=config.v_max_mps))
         v_lim[-1] = config.v_min_mps
-        # half the acceleration bound: leaves room for the jerk ramps and the lateral share
+        # a share of the acceleration bound: leaves room for the jerk ramps and the lateral share
         self._env_s = s
-        self._env_v = braking_envelope(s, v_lim, decel_mps2=0.5 * config.a_max_mps2)
+        self._env_v = braking_envelope(s, v_lim, decel_mps2=STOP_DECEL_SHARE * config.a_max_mps2)
         self._envelope_key = key
 
     def speed_bound(self, s_m: np.ndarray, config: PlannerConfig) -> np.ndarray:
         """Return min(road speed limit, v_max) at ``s_m`` [m/s]."""
         return np.minimum(self.road.speed_limit(np.clip(s_m, 0.0, self.road.length_m)), config.v_max_mps)
 
-    def window(self, s0_m: float, v0_mps: float, config: PlannerConfig) -> tuple[float, np.ndarray, np.ndarray]:
+    def stop_envelope(self, s_m: np.ndarray, config: PlannerConfig) -> np.ndarray:
         """
-        Return (ds, curvature, v_max) at the horizon nodes starting at ``s0_m``.
+        Return the speed bound of the comfortable stop at the end of the road [m/s].
 
-        Beyond the end of the road (and over the last final-stop distance)
-        the curvature is 0 and v_max = v_min, so the plan slows to v_min there.
+        v = sqrt(v_min^2 + 2 d (L - d_stop - s)) with d = a_max / 2, and v_min
+        over the last final-stop distance d_stop.  The stop brakes at half the
+        acceleration bound: a plan riding the full bound would be feasible on
+        one grid and infeasible on the next (the grid moves with the plan).
+        """
+        d_stop = final_stop_distance_m(config.v_min_mps, a_max_mps2=config.a_max_mps2,
+                                       j_max_mps3=config.j_max_mps3)
+        to_go = np.maximum(self.road.length_m - d_stop - np.asarray(s_m, dtype=float), 0.0)
+        return np.sqrt(config.v_min_mps**2 + a_max_share(config) * to_go)
+
+    def window(self, s0_m: float, v0_mps: float, config: PlannerConfig
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """
+        Return (ds per step, curvature, v_max) of the horizon starting at ``s0_m``.
+
+        **Decision** (model.md section 2 asks for ds = v0 * 0.5 s): each step is
+        ds_k = step_time_s * v_pred(s_k), with v_pred the previous plan's speed
+        at that node (v0 for the first one), so the first step is the paper's
+        v0 * step_time_s and every step stays about step_time_s long.  With one
+        ds for the whole horizon, a horizon that brakes hard (the stop at the
+        end of the road, a hairpin) has steps of many seconds at low speed,
+        which RK4 cannot integrate for the UniPG band-pass (poles at
+        -0.83 +/- 0.84j rad/s).  Beyond the end of the road the curvature is 0;
+        :meth:`stop_envelope` bounds the speed, so the plan slows to v_min there.
         """
         self._update_envelope(config)
         n = self.optimizer.horizon_steps
-        ds = max(v0_mps, config.v_min_mps) * self.step_time_s
-        s = s0_m + ds * np.arange(n + 1)
         length = self.road.length_m
+        v_floor = config.v_min_mps
+        s = np.empty(n + 1)
+        s[0] = s0_m
+        prev = self._previous
+        for k in range(n):
+            if k == 0 or prev is None:
+                v = v0_mps
+            else:
+                v = float(np.interp(s[k], prev[0], prev[1]))
+            s[k + 1] = s[k] + self.step_time_s * max(v, v_floor)
+        ds = np.diff(s)
         rho = np.where(s <= length, self.road.curvature(np.minimum(s, length)), 0.0)
-        vmax = self.speed_bound(s, config)
-        stop_zone = length - final_stop_distance_m(config.v_min_mps, a_max_mps2=config.a_max_mps2,
-                                                   j_max_mps3=config.j_max_mps3)
-        vmax = np.where(s >= stop_zone, config.v_min_mps, vmax)
+        vmax = np.minimum(self.speed_bound(s, config), self.stop_envelope(s, config))
         vmax[-1] = min(vmax[-1], float(np.interp(s[-1], self._env_s, self._env_v)))
         return ds, rho, vmax
 
-    def solve(self, s0_m: float, x0: np.ndarray, config: PlannerConfig) -> tuple[float, np.ndarray, OcpSolution]:
+    def solve(self, s0_m: float, x0: np.ndarray, config: PlannerConfig
+              ) -> tuple[np.ndarray, np.ndarray, OcpSolution]:
         """
         Solve the horizon from road position ``s0_m`` and state ``x0``; return (ds, rho, solution).
         """
@@ -118,6 +158,7 @@ class HorizonPlanner:
                                    weights=weights_from_config(config), limits=limits_from_config(config),
                                    susceptibility=config.susceptibility, max_iter=config.max_iter,
                                    timeout_s=config.solve_timeout_s)
+        self._previous = (s0_m + sol.s_m, sol.v_mps)
         return ds, rho, sol
 
 
@@ -234,25 +275,24 @@ def plan_route(road: Road, config: PlannerConfig, *,
     limit = max_ticks if max_ticks is not None else int(20 * length / (config.v_min_mps * config.step_time_s)) + 100
     violation = 0.0
     while len(rows) < limit:
+        v, a = float(x[IX_V]), float(x[IX_A])
+        d_stop_v = final_stop_distance_m(v, a_max_mps2=config.a_max_mps2, j_max_mps3=config.j_max_mps3)
+        if length - s <= d_stop_v + v * config.step_time_s:
+            break  # one more step would leave less than the final-stop distance
         ds, rho, sol = planner.solve(s, x, config)
         solve_times.append(sol.solve_time_s)
         iters.append(sol.iterations)
         failures += 0 if sol.success else 1
-        v, a = float(x[IX_V]), float(x[IX_A])
         rows.append((t, s, v, a, v * v * rho[0], float(sol.j_mps3[0]), rho[0]))
         vbound = float(planner.speed_bound(np.array([s]), config)[0])
         violation = max(violation, np.hypot(a, v * v * rho[0]) - config.a_max_mps2,
                         abs(sol.j_mps3[0]) - config.j_max_mps3, v - max(vbound, config.v_min_mps),
                         config.v_min_mps - v)
         x = sol.states[1].copy()
-        s += ds
+        s += float(ds[0])
         t += float(sol.t_s[1])
         if progress is not None:
             progress(min(s, length), length)
-        if length - s <= d_stop + 0.5 * ds and x[IX_V] <= config.v_min_mps * 1.05:
-            break
-        if s >= length:
-            break
     # final smooth stop over the remaining road (v -> 0 at the last metre)
     v_end = float(x[IX_V])
     remaining = max(length - s, 0.0)
@@ -269,7 +309,8 @@ def plan_route(road: Road, config: PlannerConfig, *,
     rho_all = np.concatenate([arr[:, 6], rho_tail])
     if stop.t_s.size > 1:
         violation = max(violation, float(np.max(np.abs(stop.j_mps3)) - config.j_max_mps3),
-                        float(np.max(np.hypot(stop.a_mps2, stop.v_mps**2 * rho_tail)) - config.a_max_mps2))
+                        float(np.max(np.hypot(stop.a_mps2[1:], stop.v_mps[1:] ** 2 * rho_tail))
+                              - config.a_max_mps2))
     x_all, y_all = road.position(np.minimum(s_all, length))
     evaluation = evaluate_profile(t_all, at_all, an_all, sickness=sickness_params(config),
                                   iso_filter=config.iso_filter, source=f"plan of {road.source}")

@@ -87,3 +87,62 @@ def plot_msi_curves(curves: Sequence[tuple[str, np.ndarray, np.ndarray]], path: 
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def plot_replay(path: str | os.PathLike, *, driven_t_s, driven_s_m, driven_v_mps, driven_msi_pct,
+                target_t_s=(), target_v_mps=(), recorded_t_s=None, recorded_s_m=None, recorded_v_mps=None,
+                recorded_msi_pct=None, driven_label: str = "driven", title: str = "") -> None:
+    """
+    Plot a bag replay: recorded and planned speed along the road, and MSI over time.
+
+    Parameters
+    ----------
+    path : path-like
+        PNG file to write.
+    driven_t_s, driven_s_m, driven_v_mps, driven_msi_pct : array_like
+        The motion the node saw (time [s], distance [m], speed [m/s], UniPG MSI [%]).
+    target_t_s, target_v_mps : array_like
+        The node's commanded speed [m/s] and when it was published [s]; drawn
+        at the distance driven by then.
+    recorded_t_s, recorded_s_m, recorded_v_mps, recorded_msi_pct : array_like, optional
+        The recorded drive, when it differs from the driven motion (closed loop).
+    driven_label : str
+        Legend of the driven motion.
+    title : str
+        Figure title.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    t_d = np.asarray(driven_t_s, dtype=float)
+    s_d = np.asarray(driven_s_m, dtype=float)
+    fig, axes = plt.subplots(2, 1, figsize=(11, 7.5))
+    ax = axes[0]
+    has_recorded = recorded_t_s is not None and recorded_v_mps is not None
+    if has_recorded:
+        ax.plot(np.asarray(recorded_s_m) / 1e3, np.asarray(recorded_v_mps) * 3.6, color="0.45", lw=1.0,
+                label="recorded")
+    ax.plot(s_d / 1e3, np.asarray(driven_v_mps) * 3.6, color="tab:blue", lw=1.2, label=driven_label)
+    t_c = np.asarray(target_t_s, dtype=float)
+    if t_c.size:
+        ax.plot(np.interp(t_c, t_d, s_d) / 1e3, np.asarray(target_v_mps) * 3.6, color="tab:red", lw=0.8,
+                ls="--", label="planner target speed")
+    ax.set_xlabel("distance [km]")
+    ax.set_ylabel("speed [km/h]")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right")
+    ax = axes[1]
+    if has_recorded and recorded_msi_pct is not None:
+        ax.plot(np.asarray(recorded_t_s) / 60.0, recorded_msi_pct, color="0.45", lw=1.0, label="recorded")
+    ax.plot(t_d / 60.0, driven_msi_pct, color="tab:blue", lw=1.2, label=driven_label)
+    ax.set_xlabel("time [min]")
+    ax.set_ylabel("MSI (UniPG) [%]")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,12 +1,113 @@
 """
 Road geometry: waypoints to a smooth planar curve with continuous curvature.
 
-(prototype: docstring written at the end)
+A :class:`Road` is built from waypoints (local x/y metres, WGS84 lat/lon, or
+a CSV, GPX or GeoJSON file) and answers, for an arc length ``s_m``, the
+position, heading, signed curvature (left positive) and speed limit, all by
+table look-up (``np.interp``), plus the projection of a point onto the road.
+Every input problem raises :class:`~ms_speed_planner.errors.RoadError`
+naming the source and the problem.
+
+Projection
+----------
+lat/lon go to local East/North metres with a transverse Mercator on WGS84
+centred on the first waypoint, scale 1 (``+proj=tmerc +lat_0=lat[0]
++lon_0=lon[0] +k=1``), as in the bundled route files: their lat/lon give back
+their ``x_m, y_m`` to 7 mm (the lat/lon are rounded to 5 decimals).
+
+Geometry: why not a spline through the waypoints
+------------------------------------------------
+Real polylines are simplified: 30-100 m between waypoints in curves, up to
+5.5 km on motorway straights, single waypoints with 15-28 deg corners, and
+2-30 m with noise on mountain passes.  Measured on the bundled roads (minimum
+radius of the curve, 1 m samples): an interpolating cubic spline in chord
+length gives 224 m on the A1 and 4.8 m at the Furka; a smoothing spline of
+the waypoints (``splprep``, RMS 2 m) 299 m, but 11 m on the A16 and 1.9 m at
+the Furka; one of the polyline resampled every 5 m 303 m / 252 m / 1.9 m,
+with waypoints up to 9.4 m off the curve (FITPACK puts 280 knots on 129 km).
+A position spline also shrinks tight circles by about (l/R)^4 for a
+smoothing length l.  So the curvature is built directly instead:
+
+1. **Corner rounding.**  Each interior waypoint becomes a circular arc
+   tangent to both of its segments.  Each segment is shared between its two
+   end waypoints in proportion to their turns (a road end takes none), and a
+   waypoint's tangent length is the smaller of its two shares, so arcs never
+   overlap and neighbouring corners get the same radius 2 L / (turn_a +
+   turn_b): a sampled circle gives arcs of its own radius, and a 20 deg
+   corner between kilometre-long segments an arc of kilometres, not a kink.
+   An arc tangent to both segments passes inside its waypoint (shrinking a
+   sampled circle's radius by cos(turn/2), 2 % at 20 m spacing on R = 50 m),
+   so six fixed-point steps move each control vertex outward until the arcs
+   pass through the waypoints, by at most a quarter of the shorter segment.
+   The result is exact on lines and circles, G1, with piecewise-constant
+   curvature.
+2. **Curvature smoothing.**  The heading at s is the mean heading of the
+   rounded polyline over a window [s - l/2, s + l/2].  This keeps straight
+   lines and circular arcs exactly and the heading between curves, and turns
+   each step of curvature into a linear ramp of length l, i.e. a clothoid as
+   in road design.  The window is as wide as the tolerance ``smoothing_m``
+   (delta) allows: it starts from the clothoid rule l = sqrt(24 delta /
+   |rho|) (a clothoid of length l into radius 1/rho shifts the curve inward
+   by l^2 rho / 24) and is then updated four times by sqrt(delta /
+   deviation), the deviation being the distance of the finished road from
+   the rounded polyline.  It is kept within 2-500 m, grows by at most
+   0.25 m per m, is averaged over +-5 m (three passes) so that its slope is
+   continuous, which makes the curvature continuous, and it never reaches
+   beyond the road's ends.
+3. **Drift correction.**  Integrating that heading cuts every curve a
+   little, and the cuts add up (about 0.5 m per hairpin, all the same way up
+   a zig-zag pass).  A cubic smoothing spline (``make_smoothing_spline``) of
+   the offset to the rounded polyline, with cut-off length 4 l (10-2000 m,
+   set through the weights so that it is C2 however l varies), pulls the road
+   back without adding curvature kinks.
+4. **Tables.**  The road is tabulated every 0.25-1 m (1/20 of the smallest
+   corner radius), re-parameterised by its true arc length (sum of chords);
+   heading and curvature come from finite differences of the positions.
+
+So ``smoothing_m`` is the largest distance the smoothing may move the road
+away from the rounded polyline (PlannerConfig.road_smoothing_m calls it an
+RMS tolerance; here it is nearer a maximum): the distance to the waypoints
+comes out at most 2.2 m for 2 m.  At ``smoothing_m = 0`` the road is the
+rounded polyline with 2 m curvature ramps.
+
+Measured (``smoothing_m = 2``; curvature sampled every 1 m; the three-point
+circle through consecutive waypoints is given for reference):
+
+=========================  =======  ========  ==========  ============  ========  =========  ===========
+road                       length   |rho|max  R min       3-pt circle   1 m with  max jump   waypoint
+                           vs poly  [1/m]     [m]         min R [m]     |rho| >   in 1 m     off road
+                                                                        1/250 m   [1/m]      max [m]
+=========================  =======  ========  ==========  ============  ========  =========  ===========
+a1_s_firenze_arezzo_chiusi -0.02 %  0.00359   278         285           0         4.7e-5     2.2
+a16_e_baiano_avellino      +0.04 %  0.00577   173         293           99        7.1e-5     2.1
+alps_furka_pass_west       -0.23 %  0.125     8.0         7.3           3985      9.5e-3     2.2
+=========================  =======  ========  ==========  ============  ========  =========  ===========
+
+(Over the other shared routes: A1 northbound 292 m, A23 543/640 m, A27
+291 m, A16 westbound 206 m, Susten 10 m, Grimsel 14 m, Splugen 3.8 m where
+the data has a 2.8 m three-point radius.)  The A16's smallest radius is at
+waypoints 37-38, a 10 deg and a 23 deg corner 71 m apart between 481 m and
+367 m segments: taking the long segments as straight, as this method does,
+the turn has to happen near those two waypoints; the three-point circle
+assumes the road curves all along the long segments.  The truth is not in
+the data; a larger ``smoothing_m`` spreads such corners more (A16 R min
+262 m at 5 m, 278 m at 10 m; A1 330 m / 354 m; Furka 11 m / 15 m, with
+the waypoints 5 m / 10 m off the road).
+
+Known limits: the first and last half segments are straight (a polyline's
+first segment is a chord), so curvature is not reliable within about one
+segment of either end; an isolated corner much sharper than its neighbours
+(83 deg at one Susten waypoint) is rounded inside the waypoint by up to a
+quarter of the shorter segment.
+
+Cost: building the 129 km A1 takes about 0.3 s; ``curvature`` of 100 points
+4 us, ``position`` 9 us, ``project`` 12 us with a guess, 0.5 ms without.
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import os
@@ -14,50 +115,62 @@ import warnings
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
+from scipy.interpolate import make_smoothing_spline
 
 from ms_speed_planner.errors import RoadError
 
-# --- WGS84 and the Krueger series of the transverse Mercator projection ---------------------------
+__all__ = ["Road", "RoadSamples", "latlon_to_local", "load_road"]
+
+# --- WGS84 and Krueger's series for the transverse Mercator projection ---------------------------
 _WGS84_A_M = 6378137.0
 _WGS84_F = 1.0 / 298.257223563
-_N3 = _WGS84_F / (2.0 - _WGS84_F)
-_E = math.sqrt(_WGS84_F * (2.0 - _WGS84_F))
-_RECTIFYING_RADIUS_M = _WGS84_A_M / (1.0 + _N3) * (1.0 + _N3**2 / 4.0 + _N3**4 / 64.0)
-_ALPHA = (
-    _N3 / 2.0 - 2.0 * _N3**2 / 3.0 + 5.0 * _N3**3 / 16.0 + 41.0 * _N3**4 / 180.0,
-    13.0 * _N3**2 / 48.0 - 3.0 * _N3**3 / 5.0 + 557.0 * _N3**4 / 1440.0,
-    61.0 * _N3**3 / 240.0 - 103.0 * _N3**4 / 140.0,
-    49561.0 * _N3**4 / 161280.0,
+_N = _WGS84_F / (2.0 - _WGS84_F)                  # third flattening
+_ECC = math.sqrt(_WGS84_F * (2.0 - _WGS84_F))     # first eccentricity
+_RECTIFYING_RADIUS_M = _WGS84_A_M / (1.0 + _N) * (1.0 + _N**2 / 4.0 + _N**4 / 64.0)
+_KRUEGER_ALPHA = (
+    _N / 2.0 - 2.0 * _N**2 / 3.0 + 5.0 * _N**3 / 16.0 + 41.0 * _N**4 / 180.0,
+    13.0 * _N**2 / 48.0 - 3.0 * _N**3 / 5.0 + 557.0 * _N**4 / 1440.0,
+    61.0 * _N**3 / 240.0 - 103.0 * _N**4 / 140.0,
+    49561.0 * _N**4 / 161280.0,
 )
+_MAX_DLON_DEG = 60.0   # the series is meant for a local frame; farther points are refused
 
-# --- geometry constants (see the module docstring for why) ----------------------------------------
-_GRID_M = 0.5               # spacing of the internal table [m]
-_MAX_GRID_POINTS = 1_000_000
-_DUPLICATE_M = 1e-3         # consecutive points closer than this are duplicates [m]
-_MAX_TURN_RAD = math.radians(175.0)
+# --- geometry (the module docstring says why) -----------------------------------------------------
+_GRID_MIN_M = 0.25            # finest internal table spacing
+_GRID_MAX_M = 1.0             # coarsest internal table spacing
+_GRID_PER_RADIUS = 0.05       # table spacing / smallest corner radius
+_MAX_GRID_POINTS = 2_000_000
+_DUPLICATE_M = 1e-3           # consecutive points closer than this are one point
+_MAX_TURN_DEG = 175.0         # a larger turn at one waypoint means the path doubles back
 _CORRECTION_ITERATIONS = 6
-_ELL_MIN_M = 2.0            # shortest curvature-averaging window [m]
-_ELL_MAX_M = 500.0          # longest curvature-averaging window [m]
-_ELL_SLOPE = 0.5            # how fast the window may grow along the road [m/m]
-_ELL_ITERATIONS = 3
-_DRIFT_FACTOR = 4.0         # cut-off length of the drift correction / curvature window
+_MAX_SHIFT_FRACTION = 0.15    # largest move of a control vertex / its shorter segment
+_MIN_SHARE = 0.1              # smallest share of a segment given to either end vertex
+_WINDOW_MIN_M = 2.0           # heading-averaging window: shortest
+_WINDOW_MAX_M = 500.0         # ... longest
+_WINDOW_SLOPE = 0.25          # ... fastest growth along the road [m/m]
+_WINDOW_SMOOTHING_M = 5.0     # ... half width of the averages that make it smooth
+_WINDOW_ITERATIONS = 4
+_DRIFT_FACTOR = 4.0           # cut-off length of the drift correction / heading window
 _DRIFT_MIN_M = 10.0
 _DRIFT_MAX_M = 2000.0
-_KNOTS_PER_SCALE = 8.0
-_DEFAULT_WINDOW_M = 100.0
+_KNOTS_PER_SCALE = 8.0        # knots of the drift-correction spline per cut-off length
+_DEFAULT_WINDOW_M = 100.0     # default search half-window of Road.project around a guess
 
 
 def latlon_to_local(lat_deg, lon_deg, *, lat0_deg: float, lon0_deg: float) -> tuple[np.ndarray, np.ndarray]:
     """
     Project WGS84 latitude/longitude to local East/North metres.
 
-    Transverse Mercator on the WGS84 ellipsoid, centred on ``(lat0_deg, lon0_deg)``
-    with scale 1 (``+proj=tmerc +lat_0=lat0 +lon_0=lon0 +k=1``), evaluated with
-    Krueger's series to fourth order in the third flattening (error well below
-    1 mm within a few hundred km of the centre).
+    Transverse Mercator on the WGS84 ellipsoid centred on
+    ``(lat0_deg, lon0_deg)`` with scale factor 1 (``+proj=tmerc +lat_0=lat0
+    +lon_0=lon0 +k=1 +ellps=WGS84``), the projection of the bundled route
+    files.  It is evaluated with Krueger's series to fourth order in the third
+    flattening, accurate to well below a millimetre within a few hundred
+    kilometres of the centre; the scale error of the projection itself is
+    below 1e-4 within 90 km east or west of the centre.
 
     Parameters
     ----------
@@ -73,24 +186,23 @@ def latlon_to_local(lat_deg, lon_deg, *, lat0_deg: float, lon0_deg: float) -> tu
     """
     lat = np.radians(np.asarray(lat_deg, dtype=float))
     dlon = np.radians((np.asarray(lon_deg, dtype=float) - lon0_deg + 180.0) % 360.0 - 180.0)
-    xi_p, eta_p = _conformal(lat, dlon)
-    xi0_p, _ = _conformal(np.radians(float(lat0_deg)), 0.0)
-    xi, eta = xi_p.copy(), eta_p.copy()
-    xi0 = xi0_p
-    for j, a in enumerate(_ALPHA, start=1):
-        xi = xi + a * np.sin(2 * j * xi_p) * np.cosh(2 * j * eta_p)
-        eta = eta + a * np.cos(2 * j * xi_p) * np.sinh(2 * j * eta_p)
-        xi0 = xi0 + a * np.sin(2 * j * xi0_p)
+    xi_c, eta_c = _gauss_schreiber(lat, dlon)
+    xi0_c, _ = _gauss_schreiber(np.radians(float(lat0_deg)), 0.0)
+    xi, eta, xi0 = xi_c, eta_c, xi0_c
+    for j, alpha in enumerate(_KRUEGER_ALPHA, start=1):
+        xi = xi + alpha * np.sin(2 * j * xi_c) * np.cosh(2 * j * eta_c)
+        eta = eta + alpha * np.cos(2 * j * xi_c) * np.sinh(2 * j * eta_c)
+        xi0 = xi0 + alpha * np.sin(2 * j * xi0_c)
     return _RECTIFYING_RADIUS_M * eta, _RECTIFYING_RADIUS_M * (xi - xi0)
 
 
-def _conformal(lat: Any, dlon: Any) -> tuple[np.ndarray, np.ndarray]:
-    """Return the Gauss-Schreiber coordinates (xi', eta') of Krueger's series."""
-    sin_lat = np.sin(lat)
-    t = np.sinh(np.arctanh(sin_lat) - _E * np.arctanh(_E * sin_lat))
-    xi_p = np.arctan2(t, np.cos(dlon))
-    eta_p = np.arctanh(np.sin(dlon) / np.sqrt(1.0 + t * t))
-    return np.asarray(xi_p, dtype=float), np.asarray(eta_p, dtype=float)
+def _gauss_schreiber(lat_rad: Any, dlon_rad: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Return the spherical transverse Mercator coordinates (xi', eta') of the conformal latitude."""
+    sin_lat = np.sin(lat_rad)
+    tau = np.sinh(np.arctanh(sin_lat) - _ECC * np.arctanh(_ECC * sin_lat))
+    xi = np.arctan2(tau, np.cos(dlon_rad))
+    eta = np.arctanh(np.sin(dlon_rad) / np.sqrt(1.0 + tau * tau))
+    return np.asarray(xi, dtype=float), np.asarray(eta, dtype=float)
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,7 +219,7 @@ class RoadSamples:
     heading_rad : numpy.ndarray
         Direction of travel, anticlockwise from East, wrapped to [-pi, pi) [rad].
     curvature_1pm : numpy.ndarray
-        Signed curvature, positive when the road turns left [1/m].
+        Signed curvature, positive where the road turns left [1/m].
     speed_limit_mps : numpy.ndarray
         Speed limit [m/s]; ``np.inf`` where the road gives none.
     """
@@ -124,240 +236,820 @@ class RoadSamples:
 # geometry
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
+def _wrap(angle_rad: np.ndarray) -> np.ndarray:
+    """Wrap angles to [-pi, pi)."""
+    return (angle_rad + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def _sinc(x: np.ndarray) -> np.ndarray:
-    """sin(x)/x."""
+    """Return sin(x)/x (1 at 0)."""
     return np.sinc(x / np.pi)
 
 
 @dataclass(frozen=True, eq=False)
 class _Pieces:
-    """A G1 chain of lines and circular arcs (constant curvature pieces)."""
+    """A G1 chain of lines and circular arcs: the polyline with its corners rounded."""
 
-    u0: np.ndarray        # arc length at the start of each piece [m]
-    length: np.ndarray    # [m]
-    x0: np.ndarray
-    y0: np.ndarray
-    heading0: np.ndarray  # unwrapped [rad]
-    kappa: np.ndarray     # [1/m]
-    mid_u: np.ndarray     # arc length of the middle of each corner arc (one per interior vertex)
-    mid_x: np.ndarray
-    mid_y: np.ndarray
+    u0_m: np.ndarray        # arc length at the start of each piece
+    length_m: np.ndarray
+    x0_m: np.ndarray
+    y0_m: np.ndarray
+    heading0_rad: np.ndarray  # unwrapped
+    kappa_1pm: np.ndarray     # 0 on lines
+    mid_u_m: np.ndarray       # arc length of the middle of the arc of each interior vertex
+    mid_x_m: np.ndarray
+    mid_y_m: np.ndarray
 
     @property
-    def total(self) -> float:
-        return float(self.u0[-1] + self.length[-1])
+    def total_m(self) -> float:
+        return float(self.u0_m[-1] + self.length_m[-1])
 
-    def evaluate(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Return x, y, unwrapped heading at arc lengths ``u``."""
-        k = np.clip(np.searchsorted(self.u0, u, side="right") - 1, 0, len(self.u0) - 1)
-        t = u - self.u0[k]
-        half = 0.5 * self.kappa[k] * t
-        chord = t * _sinc(half)
-        direction = self.heading0[k] + half
-        return (self.x0[k] + chord * np.cos(direction), self.y0[k] + chord * np.sin(direction),
-                self.heading0[k] + self.kappa[k] * t)
+    def _locate(self, u_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        k = np.clip(np.searchsorted(self.u0_m, u_m, side="right") - 1, 0, len(self.u0_m) - 1)
+        return k, u_m - self.u0_m[k]
 
-    def heading_breaks(self) -> tuple[np.ndarray, np.ndarray]:
-        """Breakpoints of the piecewise-linear heading, extended beyond both ends."""
-        big = 1.0e7
-        u = np.concatenate([[-big], self.u0, [self.total, self.total + big]])
-        end_heading = self.heading0[-1] + self.kappa[-1] * self.length[-1]
-        th = np.concatenate([[self.heading0[0] - self.kappa[0] * big], self.heading0,
-                             [end_heading, end_heading + self.kappa[-1] * big]])
-        return u, th
+    def evaluate(self, u_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Return the position (complex, x + iy) and unwrapped heading at arc lengths ``u_m``."""
+        k, t = self._locate(u_m)
+        half = 0.5 * self.kappa_1pm[k] * t
+        z = (self.x0_m[k] + 1j * self.y0_m[k]) + t * _sinc(half) * np.exp(1j * (self.heading0_rad[k] + half))
+        return z, self.heading0_rad[k] + self.kappa_1pm[k] * t
+
+    def heading_integral(self, u_m: np.ndarray) -> np.ndarray:
+        """Return the integral of the (piecewise-linear) heading from 0 to ``u_m`` [rad m]."""
+        lengths = self.length_m
+        at_start = np.concatenate([[0.0], np.cumsum(self.heading0_rad * lengths
+                                                     + 0.5 * self.kappa_1pm * lengths**2)[:-1]])
+        k, t = self._locate(np.clip(u_m, 0.0, self.total_m))
+        return at_start[k] + self.heading0_rad[k] * t + 0.5 * self.kappa_1pm[k] * t * t
 
 
-def _round_corners(q: np.ndarray) -> _Pieces:
+def _turns(q: np.ndarray) -> np.ndarray:
+    seg = np.diff(q, axis=0)
+    return _wrap(np.diff(np.arctan2(seg[:, 1], seg[:, 0])))
+
+
+def _shares(turn: np.ndarray) -> np.ndarray:
     """
-    Replace each interior vertex of the polygon ``q`` (n, 2) by a tangent circular arc.
+    Return the fraction of each segment that goes to its end vertex.
 
-    The tangent length at a vertex is the smaller of the shares of its two
-    segments: half an interior segment, the whole of an end segment.
+    Each segment is shared between its two end vertices in proportion to
+    their turns, so that two neighbouring corners get about the same radius,
+    2 L / (turn_a + turn_b); each vertex keeps at least a tenth (a vertex on
+    a straight may turn once its neighbour is moved), a road end takes none.
+    """
+    weight = np.abs(turn)
+    both = weight[:-1] + weight[1:]
+    inner = np.where(both > 0.0, weight[1:] / np.where(both > 0.0, both, 1.0), 0.5)
+    if len(turn) == 0:
+        return np.array([0.5])
+    return np.concatenate([[1.0], _MIN_SHARE + (1.0 - 2.0 * _MIN_SHARE) * inner, [0.0]])
+
+
+def _round_corners(q: np.ndarray, to_end: np.ndarray) -> _Pieces:
+    """
+    Replace each interior vertex of the polygon ``q`` (n, 2) by a circular arc tangent to both segments.
+
+    A vertex's tangent length is the smaller of its shares of its two
+    segments; ``to_end`` is the fraction of each segment given to its end
+    vertex (:func:`_shares`).
     """
     seg = np.diff(q, axis=0)
     length = np.hypot(seg[:, 0], seg[:, 1])
-    heading = np.arctan2(seg[:, 1], seg[:, 0])
-    turn = _wrap(np.diff(heading))
-    heading = heading[0] + np.concatenate([[0.0], np.cumsum(turn)])
-    n_seg = len(length)
-    share = 0.5 * length
-    share_end = share.copy()      # share of segment j given to its end vertex j+1
-    share_start = share.copy()    # share of segment j given to its start vertex j
-    share_end[0] = length[0]
-    share_start[-1] = length[-1]
+    turn = _turns(q)
+    heading = math.atan2(seg[0, 1], seg[0, 0]) + np.concatenate([[0.0], np.cumsum(turn)])
+    share_end = length * to_end           # share of segment j given to vertex j+1
+    share_start = length - share_end      # share of segment j given to vertex j
     tangent = np.minimum(share_end[:-1], share_start[1:])
     half = 0.5 * np.abs(turn)
-    x_over_tan = np.where(half < 1e-8, 1.0, half / np.tan(np.maximum(half, 1e-8)))
-    arc = 2.0 * tangent * x_over_tan
-    kappa_arc = turn / arc
-    d = seg / length[:, None]
-    a = q[1:-1] - tangent[:, None] * d[:-1]        # arc starts
-    b = q[1:-1] + tangent[:, None] * d[1:]         # arc ends
-    # pieces: line 0, arc 1, line 1, arc 2, ..., arc n-2, line n-2
-    line_start = np.vstack([q[:1], b])
-    line_len = length - np.concatenate([[0.0], tangent]) - np.concatenate([tangent, [0.0]])
-    line_len = np.maximum(line_len, 0.0)
-    n_pieces = 2 * n_seg - 1
-    lengths = np.empty(n_pieces)
-    x0 = np.empty(n_pieces)
-    y0 = np.empty(n_pieces)
-    h0 = np.empty(n_pieces)
-    kap = np.zeros(n_pieces)
-    lengths[0::2] = line_len
-    lengths[1::2] = arc
+    arc = 2.0 * tangent * np.where(half < 1e-8, 1.0, half / np.tan(np.maximum(half, 1e-8)))
+    direction = seg / length[:, None]
+    arc_start = q[1:-1] - tangent[:, None] * direction[:-1]
+    line_start = np.vstack([q[:1], q[1:-1] + tangent[:, None] * direction[1:]])
+    line_len = np.maximum(length - np.concatenate([[0.0], tangent]) - np.concatenate([tangent, [0.0]]), 0.0)
+    n_pieces = 2 * len(length) - 1       # line 0, arc 1, line 1, ..., arc n-2, line n-2
+    lengths, x0, y0, h0, kappa = (np.zeros(n_pieces) for _ in range(5))
+    lengths[0::2], lengths[1::2] = line_len, arc
     x0[0::2], y0[0::2] = line_start[:, 0], line_start[:, 1]
-    x0[1::2], y0[1::2] = a[:, 0], a[:, 1]
-    h0[0::2] = heading
-    h0[1::2] = heading[:-1]
-    kap[1::2] = kappa_arc
+    x0[1::2], y0[1::2] = arc_start[:, 0], arc_start[:, 1]
+    h0[0::2], h0[1::2] = heading, heading[:-1]
+    kappa[1::2] = turn / np.maximum(arc, 1e-300)
     u0 = np.concatenate([[0.0], np.cumsum(lengths[:-1])])
-    mid_u = u0[1::2] + 0.5 * arc
     quarter = 0.25 * turn
     chord = 0.5 * arc * _sinc(quarter)
-    mid_x = a[:, 0] + chord * np.cos(heading[:-1] + quarter)
-    mid_y = a[:, 1] + chord * np.sin(heading[:-1] + quarter)
-    return _Pieces(u0, lengths, x0, y0, h0, kap, mid_u, mid_x, mid_y)
+    return _Pieces(u0, lengths, x0, y0, h0, kappa, u0[1::2] + 0.5 * arc,
+                   arc_start[:, 0] + chord * np.cos(heading[:-1] + quarter),
+                   arc_start[:, 1] + chord * np.sin(heading[:-1] + quarter))
 
 
-def _fit_corners(p: np.ndarray, *, max_shift_m: np.ndarray) -> _Pieces:
+def _fit_corners(p: np.ndarray) -> _Pieces:
     """
-    Round the corners of the polyline ``p``, moving its interior vertices so that the arcs pass through them.
+    Round the corners of the polyline ``p`` so that the arcs pass through its vertices.
 
-    An arc tangent to both segments passes inside its vertex (by
-    T tan(turn/4)); on a densely sampled curve that shrinks the radius by
-    cos(turn/2).  A few fixed-point steps move each control vertex outward by
-    the miss, at most ``max_shift_m``, so that dense curves are interpolated.
+    An arc tangent to both segments passes inside its vertex, by
+    T tan(turn/4); on a densely sampled curve that shrinks the radius by
+    cos(turn/2) (2 % at 20 m spacing on R = 50 m).  A few fixed-point steps
+    move each control vertex outward by the remaining miss, by at most a
+    quarter of its shorter segment, so that densely sampled curves are
+    interpolated and the shape of the polygon is kept.
     """
+    # the shares come from the waypoints, not from the moving control polygon: the fixed point
+    # would otherwise ring for several vertices after each change of curvature
+    to_end = _shares(_turns(p))
+    if len(p) < 3:
+        return _round_corners(p, to_end)
+    seg = np.hypot(*np.diff(p, axis=0).T)
+    max_shift = _MAX_SHIFT_FRACTION * np.minimum(seg[:-1], seg[1:])
     q = p.copy()
-    pieces = _round_corners(q)
+    pieces = _round_corners(q, to_end)
     for _ in range(_CORRECTION_ITERATIONS):
-        miss = p[1:-1] - np.column_stack([pieces.mid_x, pieces.mid_y])
-        shift = q[1:-1] + miss - p[1:-1]
+        # moving the control vertex by the miss moves the arc by about as much
+        shift = q[1:-1] - np.column_stack([pieces.mid_x_m, pieces.mid_y_m])
         norm = np.hypot(shift[:, 0], shift[:, 1])
-        scale = np.minimum(1.0, max_shift_m / np.maximum(norm, 1e-300))
-        q[1:-1] = p[1:-1] + shift * scale[:, None]
-        pieces = _round_corners(q)
+        q[1:-1] = p[1:-1] + shift * np.minimum(1.0, max_shift / np.maximum(norm, 1e-300))[:, None]
+        pieces = _round_corners(q, to_end)
     return pieces
 
 
-def _lipschitz_min(values: np.ndarray, step: float, slope: float) -> np.ndarray:
-    """Largest function <= ``values`` whose slope is at most ``slope`` (grid spacing ``step``)."""
-    ramp = slope * step * np.arange(len(values))
-    fwd = np.minimum.accumulate(values - ramp) + ramp
-    bwd = (np.minimum.accumulate((values + ramp)[::-1]))[::-1] - ramp
-    return np.minimum(fwd, bwd)
+def _lipschitz_min(values: np.ndarray, step_m: float, slope: float) -> np.ndarray:
+    """Return the largest function <= ``values`` whose slope is at most ``slope`` (grid spacing ``step_m``)."""
+    ramp = slope * step_m * np.arange(len(values))
+    forward = np.minimum.accumulate(values - ramp) + ramp
+    backward = np.minimum.accumulate((values + ramp)[::-1])[::-1] - ramp
+    return np.minimum(forward, backward)
 
 
-def _box(u: np.ndarray, cum_u: np.ndarray, cum: np.ndarray, width: np.ndarray) -> np.ndarray:
-    """Mean of a function over [u - width/2, u + width/2], given its running integral ``cum`` at ``cum_u``."""
-    w = np.maximum(width, 1e-9)
-    return (np.interp(u + 0.5 * w, cum_u, cum) - np.interp(u - 0.5 * w, cum_u, cum)) / w
+def _moving_average(values: np.ndarray, half_width: int, passes: int) -> np.ndarray:
+    """Smooth with ``passes`` centred moving averages of 2*half_width+1 samples (ends held)."""
+    for _ in range(passes):
+        padded = np.concatenate([np.full(half_width + 1, values[0]), values, np.full(half_width, values[-1])])
+        cum = np.cumsum(padded)
+        values = (cum[2 * half_width + 1:] - cum[:-2 * half_width - 1]) / (2 * half_width + 1)
+    return values
 
 
-def _drift_spline(u: np.ndarray, e: np.ndarray, scale_m: np.ndarray) -> np.ndarray:
+def _drift_correction(u_m: np.ndarray, e: np.ndarray, scale_m: np.ndarray) -> np.ndarray:
     """
-    Low-pass ``e(u)`` (complex) with a cubic smoothing spline of local cut-off length ``scale_m(u)``.
+    Low-pass the complex offset ``e(u)`` with a cubic smoothing spline of local cut-off length ``scale_m(u)``.
 
-    The local cut-off comes from the weights (w = du / scale^4 with lambda = 1),
-    so the result is a C2 spline however fast ``scale_m`` varies; the knots
-    are spaced in proportion to it, which keeps the banded system well
-    conditioned from metres to kilometres.
+    The local cut-off comes from the weights (w = du / scale^4 with
+    lambda = 1), so the result is a C2 spline however fast ``scale_m``
+    varies; knots are spaced in proportion to ``scale_m``, which keeps the
+    banded system well conditioned from metres to kilometres.
     """
-    from scipy.interpolate import make_smoothing_spline
-
     density = _KNOTS_PER_SCALE / scale_m
-    count = np.concatenate([[0.0], np.cumsum(0.5 * (density[1:] + density[:-1]) * np.diff(u))])
-    m = max(int(math.ceil(count[-1])), 4)
-    us = np.interp(np.linspace(0.0, count[-1], m + 1), count, u)
-    es = np.interp(us, u, e.real) + 1j * np.interp(us, u, e.imag)
-    du = np.gradient(us)
-    w = du / np.interp(us, u, scale_m) ** 4
-    sx = make_smoothing_spline(us, es.real, w=w, lam=1.0)
-    sy = make_smoothing_spline(us, es.imag, w=w, lam=1.0)
-    return sx(u) + 1j * sy(u)
+    count = np.concatenate([[0.0], np.cumsum(0.5 * (density[1:] + density[:-1]) * np.diff(u_m))])
+    m = max(int(math.ceil(count[-1])), 6)
+    us = np.interp(np.linspace(0.0, count[-1], m + 1), count, u_m)
+    weight = np.gradient(us) / np.interp(us, u_m, scale_m) ** 4
+    fx = make_smoothing_spline(us, np.interp(us, u_m, e.real), w=weight, lam=1.0)
+    fy = make_smoothing_spline(us, np.interp(us, u_m, e.imag), w=weight, lam=1.0)
+    return fx(u_m) + 1j * fy(u_m)
 
 
-def _spread_turn(u: np.ndarray, theta_r: np.ndarray, ell: np.ndarray) -> np.ndarray:
-    """
-    Heading at the nodes ``u`` after spreading each cell's turn uniformly over a window ``ell``.
-
-    Cell j (between nodes j and j+1) turns by dtheta_j; that turn is spread
-    uniformly over [m_j - ell_j/2, m_j + ell_j/2] around the cell middle m_j
-    (the window of the cell, not of the receiving point, so that the total
-    turn is kept exactly whatever ``ell`` does).  The heading is then a sum of
-    ramps, evaluated exactly with sorted running sums.
-    """
-    dtheta = np.diff(theta_r)
-    mid = 0.5 * (u[1:] + u[:-1])
-    width = np.maximum(0.5 * (ell[1:] + ell[:-1]), 1e-9)
-    slope = dtheta / width
-
-    def ramps(start: np.ndarray) -> np.ndarray:
-        order = np.argsort(start, kind="stable")
-        a = start[order]
-        c = slope[order]
-        cum_c = np.concatenate([[0.0], np.cumsum(c)])
-        cum_ca = np.concatenate([[0.0], np.cumsum(c * a)])
-        k = np.searchsorted(a, u, side="right")
-        return u * cum_c[k] - cum_ca[k]
-
-    return theta_r[0] + ramps(mid - 0.5 * width) - ramps(mid + 0.5 * width)
+@dataclass(frozen=True, eq=False)
+class _Geometry:
+    s_m: np.ndarray
+    x_m: np.ndarray
+    y_m: np.ndarray
+    heading_rad: np.ndarray     # unwrapped
+    curvature_1pm: np.ndarray
+    waypoint_s_m: np.ndarray    # where the road passes each waypoint
+    deviation_m: float          # largest distance from the rounded polyline
 
 
-def _smooth(x: np.ndarray, y: np.ndarray, smoothing_m: float, rule: str = "dev") -> dict[str, np.ndarray]:
-    """Turn a cleaned polyline into dense tables (see the module docstring)."""
-    p = np.column_stack([x, y])
-    seg_len = np.hypot(np.diff(x), np.diff(y))
-    max_shift = 0.25 * np.minimum(seg_len[:-1], seg_len[1:])
-    pieces = _fit_corners(p, max_shift_m=max_shift) if len(x) > 2 else _round_corners(p)
-    total = pieces.total
-    n = min(max(int(math.ceil(total / _GRID_M)), 2), _MAX_GRID_POINTS)
+def _smooth_polyline(x_m: np.ndarray, y_m: np.ndarray, smoothing_m: float) -> _Geometry:
+    """Turn a cleaned polyline (distinct consecutive points) into dense tables; see the module docstring."""
+    pieces = _fit_corners(np.column_stack([x_m, y_m]))
+    total = pieces.total_m
+    kappa_max = float(np.max(np.abs(pieces.kappa_1pm)))
+    grid = min(_GRID_MAX_M, max(_GRID_MIN_M, _GRID_PER_RADIUS / max(kappa_max, 1e-12)))
+    n = min(max(int(math.ceil(total / grid)), 8), _MAX_GRID_POINTS)
     u = np.linspace(0.0, total, n + 1)
     h = u[1] - u[0]
-    rx, ry, theta_r = pieces.evaluate(u)
-    r = rx + 1j * ry
-    to_end = np.maximum(np.minimum(u, total - u), h)
+    r, theta_r = pieces.evaluate(u)
+    two_to_end = np.maximum(2.0 * np.minimum(u, total - u), 1e-9)
+    smooth_half = max(int(round(_WINDOW_SMOOTHING_M / h)), 1)
 
-    def limit(ell):
-        ell = np.clip(ell, _ELL_MIN_M, _ELL_MAX_M)
-        return _lipschitz_min(np.minimum(ell, to_end), h, _ELL_SLOPE)
+    def admissible(window_m: np.ndarray) -> np.ndarray:
+        window_m = _lipschitz_min(np.clip(window_m, _WINDOW_MIN_M, _WINDOW_MAX_M), h, _WINDOW_SLOPE)
+        window_m = _moving_average(window_m, smooth_half, 3)
+        # soft minimum with twice the distance to the nearer end: every window stays on the road
+        return (window_m**-4 + two_to_end**-4) ** -0.25
 
-    def curve(ell):
-        theta = _spread_turn(u, theta_r, ell)
-        dth = np.diff(theta)
-        step = h * _sinc(0.5 * dth) * np.exp(1j * (theta[:-1] + 0.5 * dth))
-        c = complex(x[0], y[0]) + np.concatenate([[0.0], np.cumsum(step)])
-        return theta, c
+    def integrate(window_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # heading = mean of the rounded polyline's heading over the window: keeps straight lines and
+        # circular arcs exactly, and the heading between curves
+        mean = (pieces.heading_integral(u + 0.5 * window_m)
+                - pieces.heading_integral(u - 0.5 * window_m)) / window_m
+        theta = np.where(window_m > 0.01 * h, mean, theta_r)   # a vanishing window is all rounding error
+        dtheta = np.diff(theta)
+        step = h * _sinc(0.5 * dtheta) * np.exp(1j * (theta[:-1] + 0.5 * dtheta))
+        return theta, r[0] + np.concatenate([[0.0], np.cumsum(step)])
 
-    # first guess: the clothoid rule ell = sqrt(24 delta / |kappa|) on curvature averaged at vertex scale
-    seg_u = np.concatenate([[0.0], np.cumsum(seg_len)]) * (total / seg_len.sum())
-    local = seg_len[np.clip(np.searchsorted(seg_u, u, side="right") - 1, 0, len(seg_len) - 1)]
-    theta, _ = curve(limit(2.0 * local))
-    k0 = np.gradient(theta, h)
-    ell = limit(np.sqrt(24.0 * smoothing_m / np.maximum(np.abs(k0), 1e-12)))
-    hist = []
-    for it in range(_ELL_ITERATIONS + 1):
-        theta, c = curve(ell)
-        kappa = np.gradient(theta, h)
-        f = c + _drift_spline(u, r - c, np.clip(_DRIFT_FACTOR * ell, _DRIFT_MIN_M, _DRIFT_MAX_M))
-        dev = np.abs(f - r)
-        hist.append((float(dev.max()), float(np.abs(kappa).max())))
-        if it == _ELL_ITERATIONS:
+    # offset of the integrated heading from the rounded polyline is constant except within half a
+    # window of a change of curvature (lines and arcs keep their heading); there the correction
+    # needs a cut-off of a few windows, elsewhere it may follow the offset closely
+    kappa_steps = pieces.u0_m[1:][np.abs(np.diff(pieces.kappa_1pm)) > 0.0]
+
+    def drift_scale(window_m: np.ndarray) -> np.ndarray:
+        half = 0.5 * np.interp(kappa_steps, u, window_m)
+        edges = np.zeros(len(u) + 1)
+        np.add.at(edges, np.searchsorted(u, kappa_steps - half), 1.0)
+        np.add.at(edges, np.searchsorted(u, kappa_steps + half, side="right"), -1.0)
+        near = np.cumsum(edges)[:-1] > 0.5
+        source = np.where(near, _DRIFT_FACTOR * window_m, 0.0)
+        ramp = h * np.arange(len(u))      # the cut-off falls off by 1 m per m away from a change
+        reach = np.maximum(np.maximum.accumulate(source + ramp) - ramp,
+                           np.maximum.accumulate((source - ramp)[::-1])[::-1] + ramp)
+        return np.clip(reach, _DRIFT_MIN_M, _DRIFT_MAX_M)
+
+    # first guess from the clothoid rule, shift = L^2 kappa / 24 = smoothing_m, on the curvature
+    # averaged over twice the local waypoint spacing
+    seg = np.diff(pieces.u0_m[0::2])
+    spacing = np.interp(u, pieces.u0_m[0::2][:-1] + 0.5 * seg, seg) if len(seg) else np.full_like(u, total)
+    theta, _ = integrate(admissible(2.0 * spacing))
+    window = admissible(np.sqrt(24.0 * smoothing_m / np.maximum(np.abs(np.gradient(theta, h)), 1e-12)))
+    for iteration in range(_WINDOW_ITERATIONS + 1):
+        theta, c = integrate(window)
+        z = c + _drift_correction(u, r - c, drift_scale(window))
+        deviation = np.abs(z - r)
+        if iteration == _WINDOW_ITERATIONS:
             break
-        if rule == "dev":
-            ratio = np.sqrt(smoothing_m / np.maximum(dev, 1e-9))
-            ell = limit(ell * np.clip(ratio, 0.6, 1.6))
+        # widen the window where the road is closer to the polyline than smoothing_m, narrow it elsewhere
+        ratio = np.sqrt(smoothing_m / np.maximum(deviation, 1e-9))
+        window = admissible(window * np.clip(ratio, 0.6, 1.6))
+    s = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(z)))])
+    heading = np.unwrap(np.angle(np.gradient(z, s)))
+    curvature = np.gradient(heading, s)
+    waypoint_u = np.concatenate([[0.0], pieces.mid_u_m, [total]])
+    return _Geometry(s, z.real.copy(), z.imag.copy(), heading, curvature, np.interp(waypoint_u, u, s),
+                     float(deviation.max()))
+# ================================================================================================
+# the road
+
+
+def _table(values: Any) -> np.ndarray:
+    # a private copy, left writable: np.interp copies read-only inputs, which costs 50 us per call
+    return np.array(values, dtype=float)
+
+
+@dataclass(frozen=True, eq=False, repr=False)
+class Road:
+    """
+    A planar road: position, heading, curvature and speed limit as functions of arc length.
+
+    Build it with :meth:`from_points`, :meth:`from_latlon` or
+    :func:`load_road`; the constructor takes the internal tables.  A road is
+    immutable (attributes cannot be set, arrays handed out are read-only)
+    and can be pickled.  Every query
+    clips the arc length ``s_m`` to [0, ``length_m``] and is vectorised: an
+    array in gives arrays of the same shape out, a scalar gives a scalar.
+
+    Attributes
+    ----------
+    source : str
+        Where the road came from (file name, ``"<arrays>"``, ``"<Path message>"``), for messages.
+    length_m : float
+        Arc length of the road [m].
+    waypoint_s_m : numpy.ndarray
+        Arc length where the road passes each distinct input waypoint [m]
+        (first 0, last ``length_m``); speed limits change there.
+    """
+
+    source: str
+    _s: np.ndarray           # table, spacing <= 1 m
+    _x: np.ndarray
+    _y: np.ndarray
+    _heading: np.ndarray     # unwrapped
+    _curvature: np.ndarray
+    _limit_s: np.ndarray     # where each speed limit starts (first 0)
+    _limit_mps: np.ndarray
+    _waypoint_s: np.ndarray
+
+    def __post_init__(self) -> None:
+        for name in ("_s", "_x", "_y", "_heading", "_curvature", "_limit_s", "_limit_mps", "_waypoint_s"):
+            object.__setattr__(self, name, _table(getattr(self, name)))
+        if len(self._s) < 2 or not len(self._s) == len(self._x) == len(self._y) == len(self._heading) \
+                == len(self._curvature) or len(self._limit_s) != len(self._limit_mps) or len(self._limit_s) < 1:
+            raise RoadError(f"{self.source}: inconsistent road tables")
+
+    # --- construction -------------------------------------------------------------------------
+    @classmethod
+    def from_points(cls, x_m, y_m, *, speed_limit_mps=None, smoothing_m: float = 2.0,
+                    max_gap_m: float = 10000.0, source: str = "<arrays>") -> "Road":
+        """
+        Build a road from waypoints in local metres, in driving order.
+
+        Parameters
+        ----------
+        x_m, y_m : array_like
+            Waypoints, East and North [m].
+        speed_limit_mps : float or array_like, optional
+            Speed limit [m/s] per waypoint, holding from that waypoint to the
+            next; ``np.inf`` for none.  One value applies to the whole road.
+            Default: no limit anywhere.
+        smoothing_m : float, optional
+            Tolerance of the smoothing [m]: how far the road may move away
+            from the corner-rounded polyline to spread its curvature (module
+            docstring).  ``PlannerConfig.road_smoothing_m``.
+        max_gap_m : float, optional
+            Largest distance allowed between consecutive waypoints [m].
+            ``PlannerConfig.road_max_gap_m``.
+        source : str, optional
+            Name of the input, used in error messages.
+
+        Raises
+        ------
+        RoadError
+            On malformed input; the message names ``source`` and the waypoint.
+        """
+        return _build(cls, x_m, y_m, speed_limit_mps, smoothing_m=smoothing_m, max_gap_m=max_gap_m,
+                      source=source, label=lambda i: f"point {i}")
+
+    @classmethod
+    def from_latlon(cls, lat_deg, lon_deg, *, speed_limit_mps=None, smoothing_m: float = 2.0,
+                    max_gap_m: float = 10000.0, source: str = "<arrays>") -> "Road":
+        """
+        Build a road from WGS84 waypoints, in driving order.
+
+        The waypoints are projected with :func:`latlon_to_local` about the
+        first one (transverse Mercator, WGS84, scale 1), which becomes (0, 0).
+        Other parameters as in :meth:`from_points`.
+
+        Parameters
+        ----------
+        lat_deg, lon_deg : array_like
+            Latitude in [-90, 90] and longitude in [-180, 180] [deg].
+        """
+        return _build_latlon(cls, lat_deg, lon_deg, speed_limit_mps, smoothing_m=smoothing_m,
+                             max_gap_m=max_gap_m, source=source, label=lambda i: f"point {i}")
+
+    # --- queries ------------------------------------------------------------------------------
+    @property
+    def length_m(self) -> float:
+        """Arc length of the road [m]."""
+        return float(self._s[-1])
+
+    @property
+    def waypoint_s_m(self) -> np.ndarray:
+        """Arc length where the road passes each distinct input waypoint [m] (read-only)."""
+        view = self._waypoint_s.view()
+        view.setflags(write=False)
+        return view
+
+    def position(self, s_m) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Return the position at arc length ``s_m`` [m].
+
+        Returns
+        -------
+        x_m, y_m : numpy.ndarray or float
+            East and North [m].
+        """
+        s = np.asarray(s_m, dtype=float)
+        return np.interp(s, self._s, self._x), np.interp(s, self._s, self._y)
+
+    def heading(self, s_m) -> np.ndarray:
+        """Return the direction of travel at ``s_m`` [rad], anticlockwise from East, in [-pi, pi)."""
+        return _wrap(np.interp(np.asarray(s_m, dtype=float), self._s, self._heading))
+
+    def curvature(self, s_m) -> np.ndarray:
+        """Return the signed curvature at ``s_m`` [1/m], positive where the road turns left."""
+        return np.interp(np.asarray(s_m, dtype=float), self._s, self._curvature)
+
+    def speed_limit(self, s_m) -> np.ndarray:
+        """Return the speed limit at ``s_m`` [m/s]; ``np.inf`` where there is none."""
+        k = np.searchsorted(self._limit_s, np.asarray(s_m, dtype=float), side="right") - 1
+        return self._limit_mps[np.maximum(k, 0)]
+
+    def resample(self, ds_m: float) -> RoadSamples:
+        """
+        Sample the road every ``ds_m`` metres from 0, with both ends included.
+
+        The last interval is the remainder, in (0, ``ds_m``].
+        """
+        ds = _positive(ds_m, "ds_m", self.source)
+        count = int(math.floor(self.length_m / ds + 1e-9))
+        s = ds * np.arange(count + 1, dtype=float)
+        if self.length_m - s[-1] > 1e-9 * max(1.0, self.length_m):
+            s = np.append(s, self.length_m)
         else:
-            ell = limit(np.sqrt(24.0 * smoothing_m / np.maximum(np.abs(kappa), 1e-12)))
-    ds = np.abs(np.diff(f))
-    s = np.concatenate([[0.0], np.cumsum(ds)])
-    g = np.gradient(f, s)
-    heading = np.unwrap(np.angle(g))
-    curv = np.gradient(heading, s)
-    vertex_s = np.interp(np.concatenate([[0.0], pieces.mid_u, [total]]), u, s)
-    return {"s": s, "x": f.real, "y": f.imag, "heading": heading, "kappa": curv, "hist": hist,
-            "vertex_s": vertex_s, "u": u, "rx": rx, "ry": ry, "kappa_s": kappa, "ell": ell, "dev": dev}
+            s[-1] = self.length_m
+        x, y = self.position(s)
+        return RoadSamples(s, x, y, self.heading(s), self.curvature(s), self.speed_limit(s))
+
+    def project(self, x_m, y_m, *, s_guess_m=None, window_m=None) -> tuple[float, float]:
+        """
+        Return the arc length of the point of the road nearest to (x_m, y_m) and the offset from it.
+
+        Parameters
+        ----------
+        x_m, y_m : float
+            Point, East and North [m].
+        s_guess_m : float, optional
+            Where to look [m]: only ``[s_guess_m - window_m, s_guess_m +
+            window_m]`` is searched (fast, and it keeps to the right branch
+            where the road passes near itself).  Without it the whole road is
+            searched.
+        window_m : float, optional
+            Half width of the searched stretch around the guess [m]; default 100 m.
+
+        Returns
+        -------
+        s_m : float
+            Arc length of the nearest point [m] (the end of the searched
+            stretch if the nearest point lies beyond it).
+        offset_m : float
+            Signed distance from the road [m], positive to the left of the
+            direction of travel (beyond an end: the offset from the end's tangent).
+        """
+        px = _finite(x_m, "x_m", self.source)
+        py = _finite(y_m, "y_m", self.source)
+        s_tab, x_tab, y_tab = self._s, self._x, self._y
+        last = len(s_tab) - 1
+        if s_guess_m is None:
+            lo, hi = 0, last + 1
+        else:
+            guess = _finite(s_guess_m, "s_guess_m", self.source)
+            half = _DEFAULT_WINDOW_M if window_m is None else _positive(window_m, "window_m", self.source)
+            lo = max(int(np.searchsorted(s_tab, guess - half)) - 1, 0)
+            hi = min(int(np.searchsorted(s_tab, guess + half, side="right")) + 1, last + 1)
+            if hi - lo < 2:   # guess far beyond an end
+                lo, hi = (0, 2) if guess < 0.0 else (last - 1, last + 1)
+        dx = x_tab[lo:hi] - px
+        dy = y_tab[lo:hi] - py
+        i = lo + int(np.argmin(dx * dx + dy * dy))
+        best = None
+        for a in (i - 1, i):
+            if a < max(lo - 1, 0) or a + 1 > min(hi, last):
+                continue
+            ex, ey = x_tab[a + 1] - x_tab[a], y_tab[a + 1] - y_tab[a]
+            seg2 = ex * ex + ey * ey
+            t = min(max(((px - x_tab[a]) * ex + (py - y_tab[a]) * ey) / seg2, 0.0), 1.0) if seg2 > 0 else 0.0
+            fx, fy = x_tab[a] + t * ex, y_tab[a] + t * ey
+            d2 = (px - fx) ** 2 + (py - fy) ** 2
+            if best is None or d2 < best[0]:
+                best = (d2, a, t, fx, fy, ex, ey, seg2)
+        _, a, t, fx, fy, ex, ey, seg2 = best
+        s = float(s_tab[a] + t * (s_tab[a + 1] - s_tab[a]))
+        offset = float((ex * (py - fy) - ey * (px - fx)) / math.sqrt(seg2)) if seg2 > 0 else 0.0
+        return s, offset
+
+    def slice(self, s_start_m, s_end_m) -> "Road":
+        """
+        Return the part of the road between two arc lengths [m]; its arc length restarts at 0.
+
+        The geometry is that of this road (not smoothed again).  The speed
+        limit in force at ``s_start_m`` holds from the new start.
+        """
+        a = _finite(s_start_m, "s_start_m", self.source)
+        b = _finite(s_end_m, "s_end_m", self.source)
+        tol = 1e-6 * max(1.0, self.length_m)
+        if a < -tol or b > self.length_m + tol or b - a <= 0.0:
+            raise RoadError(f"{self.source}: cannot slice [{a:g}, {b:g}] m out of a road of "
+                            f"{self.length_m:.3f} m (need 0 <= start < end <= length)")
+        a, b = max(a, 0.0), min(b, self.length_m)
+        inner = (self._s > a) & (self._s < b)
+        s = np.concatenate([[a], self._s[inner], [b]])
+        x, y = self.position(s)
+        heading = np.interp(s, self._s, self._heading)
+        keep = (self._limit_s > a) & (self._limit_s < b)
+        limit_s = np.concatenate([[0.0], self._limit_s[keep] - a])
+        limit = np.concatenate([[float(self.speed_limit(a))], self._limit_mps[keep]])
+        waypoints = self._waypoint_s[(self._waypoint_s >= a) & (self._waypoint_s <= b)] - a
+        return Road(f"{self.source}[{a:.1f}:{b:.1f} m]", s - a, x, y, heading, self.curvature(s),
+                    limit_s, limit, waypoints)
+
+    def __repr__(self) -> str:
+        return f"Road(source={self.source!r}, length_m={self.length_m:.1f}, waypoints={len(self._waypoint_s)})"
+
+
+# ================================================================================================
+# checks shared by every input path
+
+
+def _finite(value: Any, name: str, source: str) -> float:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise RoadError(f"{source}: {name} must be a number, got {value!r}") from None
+    if not math.isfinite(number):
+        raise RoadError(f"{source}: {name} must be finite, got {value!r}")
+    return number
+
+
+def _positive(value: Any, name: str, source: str) -> float:
+    number = _finite(value, name, source)
+    if number <= 0.0:
+        raise RoadError(f"{source}: {name} must be > 0, got {value!r}")
+    return number
+
+
+def _vector(values: Any, name: str, source: str) -> np.ndarray:
+    try:
+        array = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        raise RoadError(f"{source}: {name} must be numbers") from None
+    if array.ndim != 1:
+        raise RoadError(f"{source}: {name} must be one-dimensional, got shape {array.shape}")
+    return array
+
+
+def _speed_limits(values: Any, n: int, source: str, label: Callable[[int], str]) -> np.ndarray:
+    if values is None:
+        return np.full(n, np.inf)
+    try:
+        limits = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        raise RoadError(f"{source}: speed_limit_mps must be numbers") from None
+    if limits.ndim == 0:
+        limits = np.full(n, float(limits))
+    if limits.shape != (n,):
+        raise RoadError(f"{source}: {limits.size} speed limits for {n} waypoints")
+    bad = np.flatnonzero(np.isnan(limits) | (limits <= 0.0))
+    if len(bad):
+        i = int(bad[0])
+        raise RoadError(f"{source}: {label(i)}: speed limit {float(limits[i]):g} m/s must be a positive number "
+                        f"(or inf for none)")
+    return limits
+
+
+def _build(cls: type, x_m: Any, y_m: Any, speed_limit_mps: Any, *, smoothing_m: float, max_gap_m: float,
+           source: str, label: Callable[[int], str]) -> Road:
+    """Check the waypoints, drop duplicates, smooth and return the road (see Road.from_points)."""
+    x = _vector(x_m, "x_m", source)
+    y = _vector(y_m, "y_m", source)
+    if len(x) != len(y):
+        raise RoadError(f"{source}: {len(x)} x values but {len(y)} y values")
+    smoothing = _finite(smoothing_m, "smoothing_m", source)
+    if smoothing < 0.0:
+        raise RoadError(f"{source}: smoothing_m must be >= 0, got {smoothing_m!r}")
+    max_gap = _positive(max_gap_m, "max_gap_m", source)
+    if len(x) < 2:
+        raise RoadError(f"{source}: a road needs at least two points, got {len(x)}")
+    bad = np.flatnonzero(~(np.isfinite(x) & np.isfinite(y)))
+    if len(bad):
+        i = int(bad[0])
+        raise RoadError(f"{source}: {label(i)}: coordinate is NaN or infinite (x={float(x[i]):g}, y={float(y[i]):g}); "
+                        f"{len(bad)} such point(s)")
+    limits = _speed_limits(speed_limit_mps, len(x), source, label)
+
+    step = np.hypot(np.diff(x), np.diff(y))
+    keep = np.concatenate([[True], step >= _DUPLICATE_M])
+    kept = np.flatnonzero(keep)
+    if len(kept) < len(x):
+        first = int(np.flatnonzero(~keep)[0])
+        warnings.warn(f"{source}: dropped {len(x) - len(kept)} consecutive duplicate point(s), "
+                      f"the first at {label(first)}", stacklevel=3)
+    if len(kept) < 2:
+        raise RoadError(f"{source}: fewer than two distinct points ({len(x)} points, all at "
+                        f"({x[0]:g}, {y[0]:g}))")
+    # of a run of duplicates the position of the first and the limit of the last are kept
+    limits = limits[np.append(kept[1:], len(x)) - 1]
+    x, y = x[kept], y[kept]
+    step = np.hypot(np.diff(x), np.diff(y))
+    jumps = np.flatnonzero(step > max_gap)
+    if len(jumps):
+        i = int(jumps[0])
+        raise RoadError(f"{source}: jump of {step[i]:.1f} m between {label(int(kept[i]))} and "
+                        f"{label(int(kept[i + 1]))} is larger than max_gap_m = {max_gap:g} m")
+    heading = np.arctan2(np.diff(y), np.diff(x))
+    turn = np.degrees(np.abs(_wrap(np.diff(heading))))
+    back = np.flatnonzero(turn > _MAX_TURN_DEG)
+    if len(back):
+        i = int(back[0])
+        raise RoadError(f"{source}: the path doubles back at {label(int(kept[i + 1]))} "
+                        f"(turn of {turn[i]:.1f} deg)")
+    g = _smooth_polyline(x, y, smoothing)
+    limit_s = np.maximum.accumulate(g.waypoint_s_m)
+    limit_s[0] = 0.0
+    return cls(source, g.s_m, g.x_m, g.y_m, g.heading_rad, g.curvature_1pm, limit_s, limits, g.waypoint_s_m)
+
+
+def _build_latlon(cls: type, lat_deg: Any, lon_deg: Any, speed_limit_mps: Any, *, smoothing_m: float,
+                  max_gap_m: float, source: str, label: Callable[[int], str]) -> Road:
+    lat = _vector(lat_deg, "lat_deg", source)
+    lon = _vector(lon_deg, "lon_deg", source)
+    if len(lat) != len(lon):
+        raise RoadError(f"{source}: {len(lat)} latitudes but {len(lon)} longitudes")
+    if len(lat) < 2:
+        raise RoadError(f"{source}: a road needs at least two points, got {len(lat)}")
+    bad = np.flatnonzero(~(np.isfinite(lat) & np.isfinite(lon)))
+    if len(bad):
+        i = int(bad[0])
+        raise RoadError(f"{source}: {label(i)}: coordinate is NaN or infinite (lat={float(lat[i]):g}, "
+                        f"lon={float(lon[i]):g}); {len(bad)} such point(s)")
+    for values, name, bound in ((lat, "latitude", 90.0), (lon, "longitude", 180.0)):
+        out = np.flatnonzero(np.abs(values) > bound)
+        if len(out):
+            i = int(out[0])
+            raise RoadError(f"{source}: {label(i)}: {name} {values[i]:g} deg is outside "
+                            f"[-{bound:g}, {bound:g}]; {len(out)} such point(s)")
+    far = np.flatnonzero(np.abs((lon - lon[0] + 180.0) % 360.0 - 180.0) > _MAX_DLON_DEG)
+    if len(far):
+        i = int(far[0])
+        raise RoadError(f"{source}: {label(i)} is {abs(lon[i] - lon[0]):.1f} deg of longitude from the first "
+                        f"point, too far for a local projection")
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x, y = latlon_to_local(lat, lon, lat0_deg=float(lat[0]), lon0_deg=float(lon[0]))
+    return _build(cls, x, y, speed_limit_mps, smoothing_m=smoothing_m, max_gap_m=max_gap_m, source=source,
+                  label=label)
+
+
+# ================================================================================================
+# files
+
+
+def load_road(path: str | os.PathLike, *, smoothing_m: float = 2.0, max_gap_m: float = 10000.0) -> Road:
+    """
+    Load a road from a file, chosen by its suffix.
+
+    * ``.csv``: a header row, then one waypoint a row in driving order.
+      Columns ``x_m, y_m`` (local East/North metres, used when present) or
+      ``lat, lon`` (WGS84 degrees, projected as in :meth:`Road.from_latlon`);
+      optional ``speed_limit_mps`` (an empty cell or ``inf``: no limit);
+      other columns are ignored.
+    * ``.gpx``: the ``trkpt`` of its tracks or, if there are none, the
+      ``rtept`` of its routes, in document order (any GPX namespace).
+    * ``.geojson`` or ``.json``: a LineString geometry, a Feature with one, or
+      a FeatureCollection with exactly one LineString feature; coordinates are
+      ``[lon, lat]`` or ``[lon, lat, elevation]``.
+
+    Parameters
+    ----------
+    path : path-like
+        The road file; UTF-8 text (GPX: any encoding its XML declaration names).
+    smoothing_m, max_gap_m : float, optional
+        As in :meth:`Road.from_points`.
+
+    Raises
+    ------
+    RoadError
+        If the file is missing, unreadable or malformed; the message names the
+        file and, where it applies, the line or point.
+    """
+    file = Path(path)
+    readers = {".csv": _read_csv, ".gpx": _read_gpx, ".geojson": _read_geojson, ".json": _read_geojson}
+    suffix = file.suffix.lower()
+    if suffix not in readers:
+        raise RoadError(f"{file}: unknown road file type {suffix or '(no suffix)'!r}; "
+                        f"use .csv, .gpx, .geojson or .json")
+    try:
+        data = file.read_bytes()
+    except FileNotFoundError:
+        raise RoadError(f"{file}: no such road file") from None
+    except IsADirectoryError:
+        raise RoadError(f"{file}: is a directory, not a road file") from None
+    except OSError as exc:
+        raise RoadError(f"{file}: cannot read it ({exc.strerror or exc})") from None
+    if not data.strip():
+        raise RoadError(f"{file}: the file is empty")
+    return readers[suffix](data, str(file), smoothing_m=smoothing_m, max_gap_m=max_gap_m)
+
+
+def _text(data: bytes, source: str) -> str:
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise RoadError(f"{source}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start}); "
+                        f"save the file as UTF-8") from None
+
+
+def _read_csv(data: bytes, source: str, **options: float) -> Road:
+    reader = csv.reader(io.StringIO(_text(data, source), newline=""))
+    try:
+        header = next((row for row in reader if any(cell.strip() for cell in row)), None)
+        if header is None:
+            raise RoadError(f"{source}: the file has no header row")
+        names = [cell.strip().lower() for cell in header]
+
+        def column(*aliases: str) -> int | None:
+            return next((names.index(a) for a in aliases if a in names), None)
+
+        ix, iy = column("x_m"), column("y_m")
+        ilat, ilon = column("lat", "latitude"), column("lon", "lng", "longitude")
+        ilimit = column("speed_limit_mps")
+        if ix is not None and iy is not None:
+            wanted = {"x_m": ix, "y_m": iy}
+        elif ilat is not None and ilon is not None:
+            wanted = {"lat": ilat, "lon": ilon}
+        else:
+            found = ", ".join(repr(h.strip()) for h in header)
+            hint = ""
+            if all(_is_number(h) for h in header):
+                hint = " (the first row must be a header)"
+            raise RoadError(f"{source}: needs columns 'x_m' and 'y_m', or 'lat' and 'lon' (optional "
+                            f"'speed_limit_mps'); the header has {found}{hint}")
+        if ilimit is not None:
+            wanted["speed_limit_mps"] = ilimit
+        columns: dict[str, list[float]] = {name: [] for name in wanted}
+        lines: list[int] = []
+        for row in reader:
+            if not any(cell.strip() for cell in row):
+                continue
+            line = reader.line_num
+            for name, index in wanted.items():
+                cell = row[index].strip() if index < len(row) else ""
+                if not cell:
+                    if name == "speed_limit_mps":
+                        columns[name].append(math.inf)
+                        continue
+                    raise RoadError(f"{source}: line {line}: column {name!r} is empty or missing "
+                                    f"({len(row)} cells, the header has {len(header)})")
+                try:
+                    columns[name].append(float(cell))
+                except ValueError:
+                    raise RoadError(f"{source}: line {line}: column {name!r} holds {cell!r}, "
+                                    f"which is not a number") from None
+            lines.append(line)
+    except csv.Error as exc:
+        raise RoadError(f"{source}: line {reader.line_num}: not valid CSV ({exc})") from None
+
+    def label(i: int) -> str:
+        return f"line {lines[i]}"
+
+    limits = columns.get("speed_limit_mps")
+    if "x_m" in columns:
+        return _build(Road, columns["x_m"], columns["y_m"], limits, source=source, label=label, **options)
+    return _build_latlon(Road, columns["lat"], columns["lon"], limits, source=source, label=label, **options)
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _local_name(tag: Any) -> str:
+    return tag.rsplit("}", 1)[-1] if isinstance(tag, str) else ""
+
+
+def _read_gpx(data: bytes, source: str, **options: float) -> Road:
+    try:
+        root = ET.fromstring(data)
+    except ET.ParseError as exc:
+        raise RoadError(f"{source}: not valid GPX/XML ({exc})") from None
+    if _local_name(root.tag) != "gpx":
+        raise RoadError(f"{source}: the root element is <{_local_name(root.tag)}>, not <gpx>")
+    for kind in ("trkpt", "rtept"):
+        points = [el for el in root.iter() if _local_name(el.tag) == kind]
+        if points:
+            break
+    else:
+        raise RoadError(f"{source}: no <trkpt> or <rtept> points (a GPX track or route is needed)")
+    lat, lon = [], []
+    for k, point in enumerate(points):
+        for name, values in (("lat", lat), ("lon", lon)):
+            text = point.get(name)
+            if text is None:
+                raise RoadError(f"{source}: {kind} {k} has no {name!r} attribute")
+            try:
+                values.append(float(text))
+            except ValueError:
+                raise RoadError(f"{source}: {kind} {k}: {name}={text!r} is not a number") from None
+    return _build_latlon(Road, lat, lon, None, source=source, label=lambda i: f"{kind} {i}", **options)
+
+
+def _read_geojson(data: bytes, source: str, **options: float) -> Road:
+    try:
+        doc = json.loads(_text(data, source))
+    except json.JSONDecodeError as exc:
+        raise RoadError(f"{source}: not valid JSON ({exc.msg} at line {exc.lineno}, column {exc.colno})") from None
+    line = _find_linestring(doc, source)
+    coords = line.get("coordinates")
+    if not isinstance(coords, list):
+        raise RoadError(f"{source}: the LineString has no 'coordinates' list")
+    lon, lat = [], []
+    for k, c in enumerate(coords):
+        if not (isinstance(c, (list, tuple)) and len(c) >= 2
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in c[:2])):
+            raise RoadError(f"{source}: coordinate {k} is {c!r}, not [lon, lat] numbers")
+        lon.append(float(c[0]))
+        lat.append(float(c[1]))
+    return _build_latlon(Road, lat, lon, None, source=source, label=lambda i: f"coordinate {i}", **options)
+
+
+def _find_linestring(doc: Any, source: str) -> dict:
+    need = "a LineString, a Feature with one, or a FeatureCollection with exactly one"
+    if not isinstance(doc, dict):
+        raise RoadError(f"{source}: the top level is not a GeoJSON object; need {need}")
+    kind = doc.get("type")
+    if kind == "LineString":
+        return doc
+    if kind == "Feature":
+        geometry = doc.get("geometry")
+        if isinstance(geometry, dict) and geometry.get("type") == "LineString":
+            return geometry
+        got = geometry.get("type") if isinstance(geometry, dict) else geometry
+        raise RoadError(f"{source}: the Feature's geometry is {got!r}, not a LineString")
+    if kind == "FeatureCollection":
+        features = doc.get("features") if isinstance(doc.get("features"), list) else []
+        lines = [f["geometry"] for f in features if isinstance(f, dict) and isinstance(f.get("geometry"), dict)
+                 and f["geometry"].get("type") == "LineString"]
+        if len(lines) == 1:
+            return lines[0]
+        raise RoadError(f"{source}: the FeatureCollection has {len(lines)} LineString features; need {need}")
+    raise RoadError(f"{source}: GeoJSON type {kind!r} holds no LineString; need {need}")
