@@ -30,6 +30,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
+import signal
 import sys
 import threading
 import traceback
@@ -659,10 +660,26 @@ class SpeedPlannerNode(Node):
     # -------------------------------------------------------------------------- shutdown
     def close(self) -> None:
         """Stop ticking and wait (bounded) for a running tick before the node is destroyed."""
+        if self._closing:
+            return
         self._closing = True
         self._timer.cancel()
         if self._tick_lock.acquire(timeout=SHUTDOWN_WAIT_S + self._config.solve_timeout_s):
             self._tick_lock.release()
+
+
+def _ignore_termination_signals() -> None:
+    """Ignore SIGINT/SIGTERM from here on: clean-up and interpreter exit must not be cut short.
+
+    ``ros2 launch`` sends SIGINT twice on Ctrl-C; after rclpy's handlers are gone, and while
+    Python finalises (it restores SIG_DFL for the signals it handled), a second one would kill
+    the process with -2 instead of exit code 0.  SIG_IGN is left alone by the finalisation.
+    """
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            signal.signal(sig, signal.SIG_IGN)
+        except (ValueError, OSError):  # not the main thread (tests calling main in a thread)
+            pass
 
 
 def main(args: list[str] | None = None) -> int:
@@ -688,21 +705,21 @@ def main(args: list[str] | None = None) -> int:
     except (MsSpeedPlannerError, ParameterException) as exc:
         print(f"[{NODE_NAME}] cannot start: {exc}", file=sys.stderr)
         code = 1
+    except Exception:  # noqa: BLE001 - a signal during start-up invalidates the context mid-construction
+        if rclpy.ok():
+            raise
     finally:
-        # A second SIGINT (ros2 launch sends two) must not interrupt the clean-up.
-        for attempt in range(3):
-            try:
-                if node is not None:
-                    node.close()
-                if executor is not None:
-                    executor.shutdown(timeout_sec=1.0)
-                if node is not None:
-                    node.destroy_node()
-                    node = None
-                rclpy.try_shutdown()
-                break
-            except (KeyboardInterrupt, ExternalShutdownException):
-                continue
+        _ignore_termination_signals()
+        try:
+            if node is not None:
+                node.close()
+            if executor is not None:
+                executor.shutdown(timeout_sec=1.0)
+            if node is not None:
+                node.destroy_node()
+        finally:
+            rclpy.try_shutdown()
+            _ignore_termination_signals()
     return code
 
 

@@ -265,11 +265,13 @@ class SpeedOptimizer:
         s_nodes = np.concatenate([[0.0], np.cumsum(ds_m)])
         # A speed bound below what braking from x0 can reach would make the problem
         # infeasible; raise it to that reachable speed (the plan then brakes hardest).
-        v_reach, _, _ = deceleration_profile(x0[IX_V], x0[IX_A], s_nodes, decel_mps2=0.9 * limits.a_max_mps2,
-                                             j_max_mps3=limits.j_max_mps3, v_min_mps=limits.v_min_mps)
         vmax = np.maximum(np.minimum(vmax, 1e3), limits.v_min_mps)
-        vmax = np.maximum(vmax, np.minimum(v_reach + 1e-3, x0[IX_V]))
         vmax[0] = max(vmax[0], x0[IX_V])
+        if np.any(vmax[1:] < x0[IX_V]):
+            v_reach, _, _ = deceleration_profile(x0[IX_V], x0[IX_A], s_nodes,
+                                                 decel_mps2=0.9 * limits.a_max_mps2,
+                                                 j_max_mps3=limits.j_max_mps3, v_min_mps=limits.v_min_mps)
+            vmax = np.maximum(vmax, np.minimum(v_reach + 1e-3, x0[IX_V]))
 
         lbx = np.full((n + 1, self._stage), -np.inf)
         ubx = np.full((n + 1, self._stage), np.inf)

@@ -415,7 +415,6 @@ class _Geometry:
     heading_rad: np.ndarray     # unwrapped
     curvature_1pm: np.ndarray
     waypoint_s_m: np.ndarray    # where the road passes each waypoint
-    deviation_m: float          # largest distance from the rounded polyline
 
 
 def _smooth_polyline(x_m: np.ndarray, y_m: np.ndarray, smoothing_m: float) -> _Geometry:
@@ -483,8 +482,7 @@ def _smooth_polyline(x_m: np.ndarray, y_m: np.ndarray, smoothing_m: float) -> _G
     heading = np.unwrap(np.angle(np.gradient(z, s)))
     curvature = np.gradient(heading, s)
     waypoint_u = np.concatenate([[0.0], pieces.mid_u_m, [total]])
-    return _Geometry(s, z.real.copy(), z.imag.copy(), heading, curvature, np.interp(waypoint_u, u, s),
-                     float(deviation.max()))
+    return _Geometry(s, z.real.copy(), z.imag.copy(), heading, curvature, np.interp(waypoint_u, u, s))
 # ================================================================================================
 # the road
 

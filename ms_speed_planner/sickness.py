@@ -29,7 +29,7 @@ import dataclasses
 from functools import lru_cache
 
 import numpy as np
-from scipy.linalg import expm
+from scipy.linalg import expm  # one matrix at a time (uniform grid)
 from scipy.signal import lfilter
 
 from ms_speed_planner.errors import ConfigError, ProfileError
@@ -154,8 +154,28 @@ def _foh_batch(a: np.ndarray, b: np.ndarray, dt_s: np.ndarray) -> tuple[np.ndarr
     m[:, :2, :2] = a[None] * dt_s[:, None, None]
     m[:, :2, 2] = b[None] * dt_s[:, None]
     m[:, 2, 3] = 1.0
-    e = expm(m)
+    e = _expm_batch(m)
     return e[:, :2, :2], e[:, :2, 2], e[:, :2, 3]
+
+
+def _expm_batch(m: np.ndarray, *, degree: int = 16) -> np.ndarray:
+    """
+    Matrix exponential of a stack of small matrices: Taylor series with scaling and squaring.
+
+    Vectorised over the stack (scipy's expm loops over it in Python).  After
+    scaling to a norm <= 0.5 the truncation error of degree 16 is below 1e-20.
+    """
+    norm = np.abs(m).sum(axis=-2).max(axis=-1).max() if m.size else 0.0
+    squarings = max(0, int(np.ceil(np.log2(norm / 0.5)))) if norm > 0.5 else 0
+    x = m / 2.0**squarings
+    term = np.broadcast_to(np.eye(m.shape[-1]), m.shape).copy()
+    out = term.copy()
+    for k in range(1, degree + 1):
+        term = term @ x / k
+        out += term
+    for _ in range(squarings):
+        out = out @ out
+    return out
 
 
 def _lti2_uniform(phi: np.ndarray, v: np.ndarray, x0: np.ndarray) -> np.ndarray:

@@ -117,7 +117,7 @@ def deceleration_profile(v0_mps: float, a0_mps2: float, s_nodes_m: np.ndarray, *
     |j| <= j_max and |a_t| <= max(|a0|, decel).  Integrated in time with a
     fine step and sampled at ``s_nodes_m`` (distances from the start).
     """
-    dt = 0.01
+    dt = 0.02
     v, a, s = float(v0_mps), float(a0_mps2), 0.0
     s_end = float(np.max(s_nodes_m))
     s_hist, v_hist, a_hist, j_hist = [], [], [], []

@@ -79,19 +79,55 @@ def test_straight_has_zero_curvature():
     assert np.allclose(road.heading(s), 0.3)
 
 
+def turn(radius_m: float, step_m: float, sign: float) -> tuple[np.ndarray, np.ndarray]:
+    """300 m East, a 90 deg arc to the left (sign 1) or right (-1), 300 m on; a waypoint every step_m."""
+    a = np.linspace(0.0, 0.5 * math.pi, int(math.ceil(0.5 * math.pi * radius_m / step_m)) + 1)
+    before = np.arange(-300.0, 0.0, step_m)
+    after = np.arange(step_m, 300.0 + 1e-9, step_m)
+    x = np.concatenate([before, radius_m * np.sin(a), np.full(len(after), radius_m * np.sin(a[-1]))])
+    y = np.concatenate([0.0 * before, radius_m * (1.0 - np.cos(a)), radius_m * (1.0 - np.cos(a[-1])) + after])
+    return x, sign * y
+
+
 @pytest.mark.parametrize("sign", [1.0, -1.0])
 def test_turn_has_the_sign_of_its_direction(sign):
-    # 300 m East, then 300 m North (left) or South (right), a waypoint every 50 m
+    road = Road.from_points(*turn(100.0, 20.0, sign))
+    s = np.arange(0.0, road.length_m, 0.5)
+    rho = sign * road.curvature(s)
+    straight = (s < 200.0) | (s > road.length_m - 200.0)
+    assert np.all(np.abs(rho[straight]) < 1e-4)      # radius > 10 km
+    # the curvature ramps up over a clothoid about as long as the smoothing window (~90 m here)
+    in_arc = (s > 350.0) & (s < 300.0 + 50.0 * math.pi - 50.0)
+    assert np.all(np.abs(rho[in_arc] * 100.0 - 1.0) < 0.05)
+    assert np.sum(rho) * 0.5 == pytest.approx(math.pi / 2.0, abs=0.01)
+    # fitting the arcs through the waypoints overshoots a little where a straight meets a curve
+    assert rho.min() > -0.1 * rho.max()
+    assert road.heading(road.length_m) == pytest.approx(sign * math.pi / 2.0, abs=2e-3)
+
+
+def test_sharp_polyline_corner_is_rounded_not_kinked():
+    # an L of waypoints 50 m apart: a 90 deg corner at one waypoint
     leg = np.arange(0.0, 301.0, 50.0)
-    x = np.concatenate([leg, np.full(6, 300.0)])
-    y = np.concatenate([np.zeros(7), sign * leg[1:]])
+    road = Road.from_points(np.concatenate([leg, np.full(6, 300.0)]), np.concatenate([np.zeros(7), leg[1:]]))
+    rho = road.curvature(np.arange(0.0, road.length_m, 0.5))
+    assert 20.0 < 1.0 / rho.max() < 60.0
+    assert rho.min() > -0.1 * rho.max()
+    assert np.sum(rho) * 0.5 == pytest.approx(math.pi / 2.0, abs=0.01)
+
+
+def test_neighbouring_corners_share_their_segment_by_turn():
+    # 500 m, 10 deg left, 71 m, 23 deg left, 400 m (as at waypoints 37-38 of the A16): halving the
+    # 71 m segment would give the sharper corner a 35 m tangent (R 175 m); sharing it in proportion
+    # to the turns gives both corners about 2 * 71 m / 33 deg = 246 m before the fit through the
+    # waypoints and the smoothing
+    heading = np.radians([0.0, 10.0, 33.0])
+    steps = np.array([500.0, 71.0, 400.0])
+    x = np.concatenate([[0.0], np.cumsum(steps * np.cos(heading))])
+    y = np.concatenate([[0.0], np.cumsum(steps * np.sin(heading))])
     road = Road.from_points(x, y)
-    rho = road.curvature(np.linspace(0.0, road.length_m, 2000))
-    assert np.all(sign * rho > -1e-6)
-    assert np.max(np.abs(rho)) > 1.0 / 100.0      # a 90 deg turn within about 100 m
-    assert road.heading(0.0) == pytest.approx(0.0, abs=1e-6)
-    assert road.heading(road.length_m) == pytest.approx(sign * math.pi / 2.0, abs=1e-6)
-    assert road.curvature(25.0) == pytest.approx(0.0, abs=1e-9)
+    rho = road.curvature(np.arange(0.0, road.length_m, 0.5))
+    assert 1.0 / rho.max() > 185.0
+    assert np.sum(rho) * 0.5 == pytest.approx(math.radians(33.0), abs=1e-3)
 
 
 def test_two_points_make_a_straight_road():
@@ -264,15 +300,25 @@ def test_project_recovers_arc_length_and_signed_offset(bundled, name, offset_m):
 
 
 def test_project_with_guess_keeps_to_the_guessed_branch():
-    # a hairpin: the two legs are 20 m apart; a point 16 m left of the outbound leg is 4 m right
+    # a hairpin: the two legs are 20 m apart; a point 16 m left of the outbound leg is 4 m left
     # of the return leg
     leg = np.arange(0.0, 201.0, 20.0)
     road = Road.from_points(np.concatenate([leg, leg[::-1]]), np.concatenate([np.zeros(11), np.full(11, 20.0)]))
+
+    def check(s, lateral):
+        # the returned point is the foot of the perpendicular
+        x, y = road.position(s)
+        h = road.heading(s)
+        assert math.hypot(100.0 - x, 16.0 - y) == pytest.approx(abs(lateral), abs=1e-3)
+        assert (100.0 - x) * math.cos(h) + (16.0 - y) * math.sin(h) == pytest.approx(0.0, abs=1e-2)
+
     s_out, lateral = road.project(100.0, 16.0, s_guess_m=90.0, window_m=50.0)
-    assert s_out == pytest.approx(100.0, abs=0.01)
-    assert lateral == pytest.approx(16.0, abs=0.01)
+    assert s_out == pytest.approx(100.0, abs=0.5)
+    assert lateral == pytest.approx(16.0, abs=2.0)        # the road is within smoothing_m of the legs
+    check(s_out, lateral)
     s_global, lateral = road.project(100.0, 16.0)
-    assert s_global > 200.0 and lateral == pytest.approx(-4.0, abs=0.01)
+    assert s_global > 200.0 and lateral == pytest.approx(4.0, abs=2.0)    # left of the westbound leg
+    check(s_global, lateral)
     s_back, _ = road.project(100.0, 16.0, s_guess_m=s_global + 20.0)
     assert s_back == pytest.approx(s_global, abs=0.01)
 
