@@ -691,6 +691,13 @@ def main(args: list[str] | None = None) -> int:
     args : list of str, optional
         Command line (default ``sys.argv``), ``--ros-args`` included.
     """
+    try:
+        return _run(args)
+    except KeyboardInterrupt:  # a second SIGINT before the clean-up could ignore it
+        return 0
+
+
+def _run(args: list[str] | None) -> int:
     rclpy.init(args=args)
     node = None
     executor = None
@@ -709,7 +716,12 @@ def main(args: list[str] | None = None) -> int:
         if rclpy.ok():
             raise
     finally:
-        _ignore_termination_signals()
+        while True:  # the second SIGINT of ros2 launch may land here, before the signals are ignored
+            try:
+                _ignore_termination_signals()
+                break
+            except KeyboardInterrupt:
+                continue
         try:
             if node is not None:
                 node.close()

@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from ms_speed_planner.road import Road
 from ms_speed_planner.vehicle import (braking_envelope, curve_speed_limit, final_stop,
-                                      final_stop_distance_m)
+                                      final_stop_distance_m, final_stop_feasible)
 
 ENVELOPE_STEP_M = 5.0
 """Grid of the braking envelope [m]."""
@@ -233,6 +233,11 @@ class PlanResult:
         }
 
 
+def _stop_ok(v: float, a: float, distance_m: float, config: PlannerConfig) -> bool:
+    return distance_m > 0.0 and final_stop_feasible(v, a, distance_m, a_max_mps2=config.a_max_mps2,
+                                                    j_max_mps3=config.j_max_mps3)
+
+
 def plan_route(road: Road, config: PlannerConfig, *,
                progress: Callable[[float, float], None] | None = None,
                max_ticks: int | None = None) -> PlanResult:
@@ -240,7 +245,7 @@ def plan_route(road: Road, config: PlannerConfig, *,
     Plan the speed along the whole road with ideal tracking (the paper's simulation).
 
     The trip starts at v_min with a = 0 and zero MSI and ends stopped at the
-    last metre: once the remaining road is the final-stop distance the
+    last metre: at the last tick from which it respects the limits, the
     smooth stop of :func:`ms_speed_planner.vehicle.final_stop` is appended.
 
     Parameters
@@ -276,10 +281,15 @@ def plan_route(road: Road, config: PlannerConfig, *,
     violation = 0.0
     while len(rows) < limit:
         v, a = float(x[IX_V]), float(x[IX_A])
-        d_stop_v = final_stop_distance_m(v, a_max_mps2=config.a_max_mps2, j_max_mps3=config.j_max_mps3)
-        if length - s <= d_stop_v + v * config.step_time_s:
-            break  # one more step would leave less than the final-stop distance
+        if length - s <= 0.5 * config.v_min_mps * config.step_time_s:
+            break  # safety net: the loop below normally stops earlier
         ds, rho, sol = planner.solve(s, x, config)
+        # the final stop starts at the last tick from which it respects the limits
+        near_end = length - s <= 3.0 * final_stop_distance_m(
+            v, a_max_mps2=config.a_max_mps2, j_max_mps3=config.j_max_mps3) + v * config.step_time_s
+        if near_end and _stop_ok(v, a, length - s, config) and not _stop_ok(
+                float(sol.states[1, IX_V]), float(sol.states[1, IX_A]), length - s - float(ds[0]), config):
+            break
         solve_times.append(sol.solve_time_s)
         iters.append(sol.iterations)
         failures += 0 if sol.success else 1
@@ -293,10 +303,8 @@ def plan_route(road: Road, config: PlannerConfig, *,
         t += float(sol.t_s[1])
         if progress is not None:
             progress(min(s, length), length)
-    # final smooth stop over the remaining road (v -> 0 at the last metre)
-    v_end = float(x[IX_V])
-    remaining = max(length - s, 0.0)
-    stop = final_stop(v_end, max(remaining, 1e-6), a_max_mps2=config.a_max_mps2, j_max_mps3=config.j_max_mps3)
+    # final smooth stop over the remaining road (v = a = 0 at the last metre)
+    stop = final_stop(float(x[IX_V]), float(x[IX_A]), max(length - s, 1e-6))
     tail_s = s + stop.s_m[1:]
     rho_tail = road.curvature(np.minimum(tail_s, length))
     arr = np.array(rows)

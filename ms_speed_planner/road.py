@@ -30,17 +30,17 @@ smoothing length l.  So the curvature is built directly instead:
 
 1. **Corner rounding.**  Each interior waypoint becomes a circular arc
    tangent to both of its segments.  Each segment is shared between its two
-   end waypoints in proportion to their turns (a road end takes none), and a
-   waypoint's tangent length is the smaller of its two shares, so arcs never
-   overlap and neighbouring corners get the same radius 2 L / (turn_a +
-   turn_b): a sampled circle gives arcs of its own radius, and a 20 deg
-   corner between kilometre-long segments an arc of kilometres, not a kink.
-   An arc tangent to both segments passes inside its waypoint (shrinking a
-   sampled circle's radius by cos(turn/2), 2 % at 20 m spacing on R = 50 m),
-   so six fixed-point steps move each control vertex outward until the arcs
-   pass through the waypoints, by at most a quarter of the shorter segment.
-   The result is exact on lines and circles, G1, with piecewise-constant
-   curvature.
+   end waypoints in proportion to their turns (at least 10 % each; a road
+   end takes none), and a waypoint's tangent length is the smaller of its
+   two shares, so arcs never overlap and neighbouring corners get about the
+   same radius 2 L / (turn_a + turn_b): a sampled circle gives arcs of its
+   own radius, and a 20 deg corner between kilometre-long segments an arc of
+   kilometres, not a kink.  An arc tangent to both segments passes inside
+   its waypoint (shrinking a sampled circle's radius by cos(turn/2), 2 % at
+   20 m spacing on R = 50 m), so six fixed-point steps move each control
+   vertex outward until the arcs pass through the waypoints, by at most
+   15 % of the shorter segment.  The result is exact on lines and circles,
+   G1, with piecewise-constant curvature.
 2. **Curvature smoothing.**  The heading at s is the mean heading of the
    rounded polyline over a window [s - l/2, s + l/2].  This keeps straight
    lines and circular arcs exactly and the heading between curves, and turns
@@ -56,10 +56,12 @@ smoothing length l.  So the curvature is built directly instead:
    beyond the road's ends.
 3. **Drift correction.**  Integrating that heading cuts every curve a
    little, and the cuts add up (about 0.5 m per hairpin, all the same way up
-   a zig-zag pass).  A cubic smoothing spline (``make_smoothing_spline``) of
-   the offset to the rounded polyline, with cut-off length 4 l (10-2000 m,
-   set through the weights so that it is C2 however l varies), pulls the road
-   back without adding curvature kinks.
+   a zig-zag pass).  The offset from the rounded polyline is constant except
+   within half a window of a change of curvature, so a cubic smoothing
+   spline of it (``make_smoothing_spline``), with a cut-off length of four
+   windows there, falling by 1 m per m away from it (10-2000 m, set through
+   the weights so that the spline stays C2 however the cut-off varies),
+   pulls the road back without adding curvature kinks.
 4. **Tables.**  The road is tabulated every 0.25-1 m (1/20 of the smallest
    corner radius), re-parameterised by its true arc length (sum of chords);
    heading and curvature come from finite differences of the positions.
@@ -73,35 +75,41 @@ rounded polyline with 2 m curvature ramps.
 Measured (``smoothing_m = 2``; curvature sampled every 1 m; the three-point
 circle through consecutive waypoints is given for reference):
 
-=========================  =======  ========  ==========  ============  ========  =========  ===========
-road                       length   |rho|max  R min       3-pt circle   1 m with  max jump   waypoint
-                           vs poly  [1/m]     [m]         min R [m]     |rho| >   in 1 m     off road
-                                                                        1/250 m   [1/m]      max [m]
-=========================  =======  ========  ==========  ============  ========  =========  ===========
-a1_s_firenze_arezzo_chiusi -0.02 %  0.00359   278         285           0         4.7e-5     2.2
-a16_e_baiano_avellino      +0.04 %  0.00577   173         293           99        7.1e-5     2.1
-alps_furka_pass_west       -0.23 %  0.125     8.0         7.3           3985      9.5e-3     2.2
-=========================  =======  ========  ==========  ============  ========  =========  ===========
+==========================  =======  ========  =====  ===========  =========  =======  ========
+road                        length   |rho|     R min  3-pt circle  1 m with   largest  waypoint
+                            vs poly  max       [m]    R min [m]    |rho| >    jump in  off road
+                                     [1/m]                         1/250 m    1 m      max [m]
+==========================  =======  ========  =====  ===========  =========  =======  ========
+a1_s_firenze_arezzo_chiusi  -0.02 %  0.00359   278    285          0          4.8e-5   2.2
+a16_e_baiano_avellino       +0.04 %  0.00601   166    293          106        7.9e-5   2.1
+alps_furka_pass_west        -0.24 %  0.123     8.1    7.3          4005       8.9e-3   2.2
+==========================  =======  ========  =====  ===========  =========  =======  ========
 
-(Over the other shared routes: A1 northbound 292 m, A23 543/640 m, A27
-291 m, A16 westbound 206 m, Susten 10 m, Grimsel 14 m, Splugen 3.8 m where
-the data has a 2.8 m three-point radius.)  The A16's smallest radius is at
-waypoints 37-38, a 10 deg and a 23 deg corner 71 m apart between 481 m and
-367 m segments: taking the long segments as straight, as this method does,
-the turn has to happen near those two waypoints; the three-point circle
-assumes the road curves all along the long segments.  The truth is not in
-the data; a larger ``smoothing_m`` spreads such corners more (A16 R min
-262 m at 5 m, 278 m at 10 m; A1 330 m / 354 m; Furka 11 m / 15 m, with
-the waypoints 5 m / 10 m off the road).
+(Over the other shared routes: A1 northbound 289 m, A23 538 m / 644 m,
+A27 291 m, A16 westbound 196 m, Susten 10 m, Grimsel 14 m, Splugen 3.8 m
+where the data has a 2.8 m three-point radius.)  The A16's smallest radius
+is at waypoints 37-38, a 10 deg and a 23 deg corner 71 m apart between
+481 m and 367 m segments: taking the long segments as straight, as this
+method does, the turn has to happen near those two waypoints; the
+three-point circle assumes that the road curves all along the long
+segments.  The data cannot tell; a larger ``smoothing_m`` spreads such
+corners more (A16 R min 258 m at 5 m, 279 m at 10 m; A1 334 m / 353 m;
+Furka 11 m / 15 m; the waypoints then 5 m / 10 m off the road).
 
 Known limits: the first and last half segments are straight (a polyline's
-first segment is a chord), so curvature is not reliable within about one
-segment of either end; an isolated corner much sharper than its neighbours
-(83 deg at one Susten waypoint) is rounded inside the waypoint by up to a
-quarter of the shorter segment.
+first segment is a chord) and the end segments may turn by up to about a
+degree as the corners next to them are fitted through their waypoints, so
+curvature is not reliable within about one segment of either end.  Where a
+straight meets a densely sampled curve, the fit through the waypoints
+overshoots by a few per cent (a 90 deg, R = 100 m turn sampled every 20 m:
++3 % in the curve, -1.4 % reverse curvature before it).  An isolated corner
+much sharper than its neighbours (83 deg at one Susten waypoint) is rounded
+inside the waypoint by up to 15 % of the shorter segment plus
+``smoothing_m`` (8.7 m there).
 
-Cost: building the 129 km A1 takes about 0.3 s; ``curvature`` of 100 points
-4 us, ``position`` 9 us, ``project`` 12 us with a guess, 0.5 ms without.
+Cost: building the 129 km A1 takes about 0.5 s; ``curvature`` of 100
+points 4 us, ``position`` 8 us, ``speed_limit`` 3 us, ``project`` 11 us with
+a guess and 0.4 ms without.
 """
 
 from __future__ import annotations
@@ -285,6 +293,7 @@ class _Pieces:
 
 
 def _turns(q: np.ndarray) -> np.ndarray:
+    """Return the signed turn at each interior vertex of the polygon ``q`` (n, 2) [rad], left positive."""
     seg = np.diff(q, axis=0)
     return _wrap(np.diff(np.arctan2(seg[:, 1], seg[:, 0])))
 
@@ -295,14 +304,15 @@ def _shares(turn: np.ndarray) -> np.ndarray:
 
     Each segment is shared between its two end vertices in proportion to
     their turns, so that two neighbouring corners get about the same radius,
-    2 L / (turn_a + turn_b); each vertex keeps at least a tenth (a vertex on
-    a straight may turn once its neighbour is moved), a road end takes none.
+    2 L / (turn_a + turn_b).  Each vertex keeps at least ``_MIN_SHARE`` (a
+    vertex on a straight may turn once its neighbour is moved); a road end
+    takes none.
     """
+    if len(turn) == 0:
+        return np.array([0.5])
     weight = np.abs(turn)
     both = weight[:-1] + weight[1:]
     inner = np.where(both > 0.0, weight[1:] / np.where(both > 0.0, both, 1.0), 0.5)
-    if len(turn) == 0:
-        return np.array([0.5])
     return np.concatenate([[1.0], _MIN_SHARE + (1.0 - 2.0 * _MIN_SHARE) * inner, [0.0]])
 
 
@@ -349,9 +359,9 @@ def _fit_corners(p: np.ndarray) -> _Pieces:
     An arc tangent to both segments passes inside its vertex, by
     T tan(turn/4); on a densely sampled curve that shrinks the radius by
     cos(turn/2) (2 % at 20 m spacing on R = 50 m).  A few fixed-point steps
-    move each control vertex outward by the remaining miss, by at most a
-    quarter of its shorter segment, so that densely sampled curves are
-    interpolated and the shape of the polygon is kept.
+    move each control vertex outward by the remaining miss, by at most
+    ``_MAX_SHIFT_FRACTION`` of its shorter segment, so that densely sampled
+    curves are interpolated and the shape of the polygon is kept.
     """
     # the shares come from the waypoints, not from the moving control polygon: the fixed point
     # would otherwise ring for several vertices after each change of curvature
@@ -402,9 +412,10 @@ def _drift_correction(u_m: np.ndarray, e: np.ndarray, scale_m: np.ndarray) -> np
     m = max(int(math.ceil(count[-1])), 6)
     us = np.interp(np.linspace(0.0, count[-1], m + 1), count, u_m)
     weight = np.gradient(us) / np.interp(us, u_m, scale_m) ** 4
-    fx = make_smoothing_spline(us, np.interp(us, u_m, e.real), w=weight, lam=1.0)
-    fy = make_smoothing_spline(us, np.interp(us, u_m, e.imag), w=weight, lam=1.0)
-    return fx(u_m) + 1j * fy(u_m)
+    spline = make_smoothing_spline(us, np.column_stack([np.interp(us, u_m, e.real), np.interp(us, u_m, e.imag)]),
+                                   w=weight, lam=1.0)
+    fitted = spline(u_m)
+    return fitted[:, 0] + 1j * fitted[:, 1]
 
 
 @dataclass(frozen=True, eq=False)
@@ -483,6 +494,8 @@ def _smooth_polyline(x_m: np.ndarray, y_m: np.ndarray, smoothing_m: float) -> _G
     curvature = np.gradient(heading, s)
     waypoint_u = np.concatenate([[0.0], pieces.mid_u_m, [total]])
     return _Geometry(s, z.real.copy(), z.imag.copy(), heading, curvature, np.interp(waypoint_u, u, s))
+
+
 # ================================================================================================
 # the road
 
@@ -500,9 +513,9 @@ class Road:
     Build it with :meth:`from_points`, :meth:`from_latlon` or
     :func:`load_road`; the constructor takes the internal tables.  A road is
     immutable (attributes cannot be set, arrays handed out are read-only)
-    and can be pickled.  Every query
-    clips the arc length ``s_m`` to [0, ``length_m``] and is vectorised: an
-    array in gives arrays of the same shape out, a scalar gives a scalar.
+    and can be pickled.  Every query clips the arc length ``s_m`` to
+    [0, ``length_m``] and is vectorised: an array in gives arrays of the
+    same shape out, a scalar gives a scalar.
 
     Attributes
     ----------

@@ -65,45 +65,66 @@ class TimeProfile:
     j_mps3: np.ndarray
 
 
-def final_stop_duration_s(v0_mps: float, *, a_max_mps2: float, j_max_mps3: float) -> float:
+def final_stop_duration_s(v0_mps: float, a0_mps2: float, distance_m: float) -> float:
     """
-    Return the duration T of the smooth stop v(t) = v0 (1 - 3 tau^2 + 2 tau^3), tau = t/T.
+    Return the duration T [s] of the :func:`final_stop` from (v0, a0) over ``distance_m``.
 
-    The cubic has a = 0 at both ends, peak deceleration 1.5 v0/T and peak
-    jerk 6 v0/T^2, so T is the shortest that respects both limits; it stops
-    in v0 T / 2 metres.
+    The stop is the cubic Hermite v(tau) = v0 (1 - 3 tau^2 + 2 tau^3) +
+    T a0 (tau - 2 tau^2 + tau^3), tau = t/T, which ends with v = a = 0; its
+    length T (v0/2 + T a0/12) fixes T.  Returns nan when no T fits.
     """
-    return max(np.sqrt(6.0 * v0_mps / j_max_mps3), 1.5 * v0_mps / a_max_mps2, 1e-3)
+    disc = v0_mps**2 / 4.0 + a0_mps2 * distance_m / 3.0
+    if v0_mps <= 0.0 or distance_m <= 0.0 or disc < 0.0:
+        return float("nan")
+    return 2.0 * distance_m / (v0_mps / 2.0 + np.sqrt(disc))
 
 
-def final_stop(v0_mps: float, distance_m: float, *, a_max_mps2: float, j_max_mps3: float,
-               dt_s: float = 0.1) -> TimeProfile:
+def final_stop(v0_mps: float, a0_mps2: float, distance_m: float, *, dt_s: float = 0.1) -> TimeProfile:
     """
-    Return the smooth stop from ``v0_mps`` (with a = 0) over exactly ``distance_m``.
+    Return the smooth stop from (v0, a0) that ends with v = a = 0 after exactly ``distance_m``.
 
-    The duration is 2 d / v0; when that is shorter than
-    :func:`final_stop_duration_s` the limits would be exceeded, so the
-    caller must start the stop early enough (:func:`final_stop_distance_m`).
+    See :func:`final_stop_duration_s`; check the limits with
+    :func:`final_stop_feasible` first.
     """
-    v0 = float(v0_mps)
-    if v0 <= 0.0 or distance_m <= 0.0:
+    big_t = final_stop_duration_s(v0_mps, a0_mps2, distance_m)
+    if not np.isfinite(big_t):
         z = np.zeros(1)
-        return TimeProfile(z, z, np.full(1, max(v0, 0.0)), z, z)
-    big_t = 2.0 * distance_m / v0
+        return TimeProfile(z, z, np.full(1, max(v0_mps, 0.0)), np.full(1, a0_mps2), z)
     n = max(2, int(np.ceil(big_t / dt_s)) + 1)
     tau = np.linspace(0.0, 1.0, n)
+    v0, ta = float(v0_mps), big_t * float(a0_mps2)
     return TimeProfile(
         t_s=tau * big_t,
-        s_m=v0 * big_t * (tau - tau**3 + tau**4 / 2.0),
-        v_mps=v0 * (1.0 - 3.0 * tau**2 + 2.0 * tau**3),
-        a_mps2=v0 / big_t * (-6.0 * tau + 6.0 * tau**2),
-        j_mps3=v0 / big_t**2 * (-6.0 + 12.0 * tau),
+        s_m=big_t * (v0 * (tau - tau**3 + tau**4 / 2.0) + ta * (tau**2 / 2.0 - 2.0 * tau**3 / 3.0 + tau**4 / 4.0)),
+        v_mps=v0 * (1.0 - 3.0 * tau**2 + 2.0 * tau**3) + ta * (tau - 2.0 * tau**2 + tau**3),
+        a_mps2=(v0 * (-6.0 * tau + 6.0 * tau**2) + ta * (1.0 - 4.0 * tau + 3.0 * tau**2)) / big_t,
+        j_mps3=(v0 * (-6.0 + 12.0 * tau) + ta * (-4.0 + 6.0 * tau)) / big_t**2,
     )
 
 
+def final_stop_feasible(v0_mps: float, a0_mps2: float, distance_m: float, *, a_max_mps2: float,
+                        j_max_mps3: float) -> bool:
+    """
+    Return whether the :func:`final_stop` over ``distance_m`` is a monotone stop within the limits.
+
+    Monotone: v never rises; limits: v >= 0, |a| <= a_max, |j| <= j_max.
+    """
+    stop = final_stop(v0_mps, a0_mps2, distance_m, dt_s=0.02)
+    if stop.t_s.size < 2:
+        return False
+    return bool(np.all(stop.v_mps >= -1e-9) and np.all(np.diff(stop.v_mps) <= 1e-9)
+                and np.max(np.abs(stop.a_mps2)) <= a_max_mps2 * (1 + 1e-9)
+                and np.max(np.abs(stop.j_mps3)) <= j_max_mps3 * (1 + 1e-9))
+
+
 def final_stop_distance_m(v0_mps: float, *, a_max_mps2: float, j_max_mps3: float) -> float:
-    """Return the distance of the shortest limit-respecting :func:`final_stop` from v0."""
-    return 0.5 * v0_mps * final_stop_duration_s(v0_mps, a_max_mps2=a_max_mps2, j_max_mps3=j_max_mps3)
+    """
+    Return the shortest distance of a limit-respecting :func:`final_stop` from v0 with a0 = 0.
+
+    With a0 = 0 the peak jerk is 6 v0/T^2 and the peak deceleration 1.5 v0/T.
+    """
+    big_t = max(np.sqrt(6.0 * v0_mps / j_max_mps3), 1.5 * v0_mps / a_max_mps2, 1e-3)
+    return 0.5 * v0_mps * big_t
 
 
 def deceleration_profile(v0_mps: float, a0_mps2: float, s_nodes_m: np.ndarray, *, decel_mps2: float,
