@@ -60,7 +60,7 @@ from ms_speed_planner.errors import ConfigError, MsSpeedPlannerError, RoadError
 from ms_speed_planner.ocp import IX_A, IX_V, N_X, OcpSolution
 from ms_speed_planner.planner import HorizonPlanner, sickness_params
 from ms_speed_planner.road import Road
-from ms_speed_planner.vehicle import final_stop, final_stop_distance_m
+from ms_speed_planner.vehicle import final_stop, final_stop_distance_m, final_stop_feasible
 
 NODE_NAME = "speed_planner"
 DIAGNOSTIC_NAME = f"{NODE_NAME}: planner"
@@ -462,8 +462,6 @@ class SpeedPlannerNode(Node):
         if abs(self._lateral_m) > cfg.max_lateral_offset_m:
             report.add(WARN, f"vehicle is {abs(self._lateral_m):.2f} m from the path "
                                               f"(> max_lateral_offset_m {cfg.max_lateral_offset_m:g} m)")
-        if self._end_of_path(cfg, now, odom, report):
-            return
         self._plan_and_command(cfg, now, odom, report)
 
     def _adopt_road(self, cfg: PlannerConfig, road: Road, frame: str, n_points: int) -> None:
@@ -500,8 +498,8 @@ class SpeedPlannerNode(Node):
         self._estimator.update([o.t_s for o in samples], [o.v_mps for o in samples], a_lat,
                                sickness_params(cfg))
 
-    def _end_of_path(self, cfg: PlannerConfig, now: int, odom: _OdomSample, report: _TickReport) -> bool:
-        """Command the comfortable final stop near the end of the path; return True when it is in charge."""
+    def _follow_stop(self, cfg: PlannerConfig, now: int, report: _TickReport) -> bool:
+        """Command the final stop once it has begun (or 0 once stopped); return True when it is in charge."""
         remaining = self._road.length_m - self._s_m
         if self._stopped:
             report.mode = "stopped"
@@ -509,22 +507,7 @@ class SpeedPlannerNode(Node):
             self._publish_command(0.0, 0.0)
             return True
         if self._stop_profile is None:
-            v = odom.v_mps
-            d_stop = final_stop_distance_m(v, a_max_mps2=cfg.a_max_mps2, j_max_mps3=cfg.j_max_mps3)
-            crawling = v <= 1.05 * cfg.v_min_mps and remaining <= (
-                final_stop_distance_m(cfg.v_min_mps, a_max_mps2=cfg.a_max_mps2, j_max_mps3=cfg.j_max_mps3)
-                + v * self._period_s)
-            if not (crawling or remaining <= d_stop or remaining <= 0.0):
-                return False
-            v0 = max(self._cmd_v_mps if self._cmd_v_mps is not None else v, 1e-3)
-            distance = max(remaining, final_stop_distance_m(v0, a_max_mps2=cfg.a_max_mps2,
-                                                            j_max_mps3=cfg.j_max_mps3))
-            self._stop_profile = final_stop(v0, distance, a_max_mps2=cfg.a_max_mps2, j_max_mps3=cfg.j_max_mps3,
-                                            dt_s=min(0.05, self._period_s))
-            self._stop_start_ns = now
-            self._plan = None
-            self.get_logger().info(f"end of path in {remaining:.2f} m: final stop from {v0:.2f} m/s over "
-                                   f"{distance:.2f} m")
+            return False
         stop = self._stop_profile
         t = (now - self._stop_start_ns) * 1e-9 + self._period_s
         if t >= stop.t_s[-1]:
@@ -537,9 +520,43 @@ class SpeedPlannerNode(Node):
         self._publish_command(v_cmd, a_cmd)
         return True
 
+    def _begin_stop(self, cfg: PlannerConfig, now: int, v_mps: float, a_mps2: float, distance_m: float,
+                    report: _TickReport) -> None:
+        """Start the smooth final stop from (v, a) over ``distance_m`` and command its first step."""
+        if not final_stop_feasible(v_mps, a_mps2, distance_m, a_max_mps2=cfg.a_max_mps2,
+                                   j_max_mps3=cfg.j_max_mps3):
+            # too close to the end for a stop within the limits (e.g. a new, short path): respect the
+            # limits and stop a little beyond the end rather than brake harder than a_max / j_max
+            a_mps2 = 0.0
+            distance_m = max(distance_m, final_stop_distance_m(v_mps, a_max_mps2=cfg.a_max_mps2,
+                                                               j_max_mps3=cfg.j_max_mps3))
+            self.get_logger().warn(f"end of path too close for a comfortable stop: stopping over "
+                                   f"{distance_m:.2f} m")
+        self._stop_profile = final_stop(max(v_mps, 1e-3), a_mps2, max(distance_m, 1e-3),
+                                        dt_s=min(0.05, self._period_s))
+        self._stop_start_ns = now
+        self._plan = None
+        self.get_logger().info(f"end of path in {self._road.length_m - self._s_m:.2f} m: final stop from "
+                               f"{v_mps:.2f} m/s, {a_mps2:.2f} m/s^2 over {distance_m:.2f} m")
+        self._follow_stop(cfg, now, report)
+
+    def _stop_ok(self, cfg: PlannerConfig, v_mps: float, a_mps2: float, distance_m: float) -> bool:
+        """Whether the final stop from (v, a) over the rest of the road keeps every limit, curves included."""
+        if distance_m <= 0.0 or not final_stop_feasible(v_mps, a_mps2, distance_m, a_max_mps2=cfg.a_max_mps2,
+                                                        j_max_mps3=cfg.j_max_mps3):
+            return False
+        # final_stop_feasible checks the tangential limits only: the stop must also keep
+        # sqrt(a_t^2 + (v^2 rho)^2) <= a_max where the rest of the road curves
+        stop = final_stop(v_mps, a_mps2, distance_m, dt_s=0.05)
+        rho = self._road.curvature(self._road.length_m - distance_m + stop.s_m)
+        return bool(np.max(np.hypot(stop.a_mps2, stop.v_mps ** 2 * rho)) <= cfg.a_max_mps2)
+
     def _plan_and_command(self, cfg: PlannerConfig, now: int, odom: _OdomSample, report: _TickReport) -> None:
-        """Solve the NMPC from the measured state and publish the command and the plan."""
+        """Solve the NMPC from the measured state, then publish its command or begin the final stop."""
+        if self._follow_stop(cfg, now, report):
+            return
         v_meas = odom.v_mps
+        remaining = self._road.length_m - self._s_m
         a0 = self._estimator.a_long_mps2
         if self._plan is not None:
             t_rel = (now - self._plan_ns) * 1e-9
@@ -547,27 +564,42 @@ class SpeedPlannerNode(Node):
             if 0.0 <= t_rel <= plan.t_s[-1] and abs(
                     v_meas - float(np.interp(t_rel, plan.t_s, plan.v_mps))) <= PLAN_SPEED_TOLERANCE_MPS:
                 a0 = float(np.interp(t_rel, plan.t_s, plan.a_t_mps2))
+        a0 = float(np.clip(a0, -cfg.a_max_mps2, cfg.a_max_mps2))
+        if remaining <= 0.5 * cfg.v_min_mps * self._period_s:
+            self._begin_stop(cfg, now, v_meas, a0, max(remaining, 0.0), report)  # at (or past) the end
+            return
         x0 = np.zeros(N_X)
         x0[IX_V] = v_meas
-        x0[IX_A] = float(np.clip(a0, -cfg.a_max_mps2, cfg.a_max_mps2))
+        x0[IX_A] = a0
         x0[2:] = self._estimator.state
         _, _, sol = self._planner.solve(self._s_m, x0, cfg)
+        report.values.update(solver_status=sol.status, solve_time_ms=sol.solve_time_s * 1e3,
+                             iterations=sol.iterations, fallback=sol.fallback, success=sol.success)
+        t1 = self._period_s
+        v_cmd = float(np.interp(t1, sol.t_s, sol.v_mps))
+        a_cmd = float(np.interp(t1, sol.t_s, sol.a_t_mps2))
+        # the final stop begins at the last tick from which it respects the limits (as plan_route)
+        near_end = remaining <= 3.0 * final_stop_distance_m(
+            v_meas, a_max_mps2=cfg.a_max_mps2, j_max_mps3=cfg.j_max_mps3) + v_meas * self._period_s
+        if near_end:
+            ds1 = float(np.interp(t1, sol.t_s, sol.s_m))
+            ok_now = self._stop_ok(cfg, v_meas, a0, remaining)
+            if (ok_now and not self._stop_ok(cfg, v_cmd, a_cmd, remaining - ds1)) or (
+                    not ok_now and remaining < final_stop_distance_m(v_meas, a_max_mps2=cfg.a_max_mps2,
+                                                                     j_max_mps3=cfg.j_max_mps3)):
+                self._begin_stop(cfg, now, v_meas, a0, remaining, report)
+                return
         self._plan, self._plan_ns = sol, now
-        v_cmd = float(np.interp(self._period_s, sol.t_s, sol.v_mps))
-        a_cmd = float(np.interp(self._period_s, sol.t_s, sol.a_t_mps2))
         if v_meas < cfg.v_min_mps:
             # below v_min the space-domain model cannot plan (it starts at v_min): ramp up to it
             ramp = 0.5 * cfg.a_max_mps2
             if v_cmd > v_meas + ramp * self._period_s:
                 v_cmd, a_cmd = v_meas + ramp * self._period_s, ramp
         report.mode = "planning"
-        report.values.update(solver_status=sol.status, solve_time_ms=sol.solve_time_s * 1e3,
-                             iterations=sol.iterations, fallback=sol.fallback, success=sol.success)
         if sol.success:
             report.add(OK, "planning")
         else:
-            report.add(WARN, f"solver did not converge ({sol.status}): using the "
-                                              f"{sol.fallback} fallback plan")
+            report.add(WARN, f"solver did not converge ({sol.status}): using the {sol.fallback} fallback plan")
         self._publish_command(v_cmd, a_cmd)
         self._publish_plan(cfg, sol, now)
 

@@ -177,6 +177,8 @@ class PlanResult:
         Number of NMPC solves.
     solver_failures : int
         Solves that did not converge (a fallback was used).
+    failure_status : dict
+        Number of failed solves per solver status.
     solve_time_s : numpy.ndarray
         Wall time of each solve [s].
     iterations : numpy.ndarray
@@ -199,6 +201,7 @@ class PlanResult:
     evaluation: ProfileEvaluation
     ticks: int
     solver_failures: int
+    failure_status: dict
     solve_time_s: np.ndarray
     iterations: np.ndarray
     max_constraint_violation: float
@@ -225,6 +228,7 @@ class PlanResult:
             "msi_final_pct": self.evaluation.msi_final_pct,
             "ticks": self.ticks,
             "solver_failures": self.solver_failures,
+            "solver_failure_status": dict(self.failure_status),
             "solve_ms": {"median": float(np.median(ms_)), "p95": float(np.percentile(ms_, 95)),
                          "p99": float(np.percentile(ms_, 99)), "max": float(np.max(ms_))},
             "iterations_median": float(np.median(self.iterations)),
@@ -277,6 +281,7 @@ def plan_route(road: Road, config: PlannerConfig, *,
     s, t = 0.0, 0.0
     rows = []  # (t, s, v, a_t, a_n, j, rho)
     solve_times, iters, failures = [], [], 0
+    failure_status: dict[str, int] = {}
     limit = max_ticks if max_ticks is not None else int(20 * length / (config.v_min_mps * config.step_time_s)) + 100
     violation = 0.0
     while len(rows) < limit:
@@ -285,14 +290,18 @@ def plan_route(road: Road, config: PlannerConfig, *,
             break  # safety net: the loop below normally stops earlier
         ds, rho, sol = planner.solve(s, x, config)
         # the final stop starts at the last tick from which it respects the limits
-        near_end = length - s <= 3.0 * final_stop_distance_m(
+        # (the Hermite stop ignores curvature: it only takes over the last metres at low speed)
+        near_end = v <= 5.0 * config.v_min_mps and length - s <= 2.0 * final_stop_distance_m(
             v, a_max_mps2=config.a_max_mps2, j_max_mps3=config.j_max_mps3) + v * config.step_time_s
-        if near_end and _stop_ok(v, a, length - s, config) and not _stop_ok(
-                float(sol.states[1, IX_V]), float(sol.states[1, IX_A]), length - s - float(ds[0]), config):
+        v1, a1 = float(sol.states[1, IX_V]), float(sol.states[1, IX_A])
+        if near_end and a1 <= 1e-6 and _stop_ok(v, a, length - s, config) \
+                and not _stop_ok(v1, a1, length - s - float(ds[0]), config):
             break
         solve_times.append(sol.solve_time_s)
         iters.append(sol.iterations)
-        failures += 0 if sol.success else 1
+        if not sol.success:
+            failures += 1
+            failure_status[sol.status] = failure_status.get(sol.status, 0) + 1
         rows.append((t, s, v, a, v * v * rho[0], float(sol.j_mps3[0]), rho[0]))
         vbound = float(planner.speed_bound(np.array([s]), config)[0])
         violation = max(violation, np.hypot(a, v * v * rho[0]) - config.a_max_mps2,
@@ -325,6 +334,7 @@ def plan_route(road: Road, config: PlannerConfig, *,
     return PlanResult(t_s=t_all, s_m=s_all, x_m=np.asarray(x_all), y_m=np.asarray(y_all), v_mps=v_all,
                       a_t_mps2=at_all, a_n_mps2=an_all, j_mps3=j_all, curvature_1pm=rho_all,
                       evaluation=evaluation, ticks=len(rows), solver_failures=failures,
+                      failure_status=failure_status,
                       solve_time_s=np.array(solve_times), iterations=np.array(iters),
                       max_constraint_violation=max(violation, 0.0),
                       wall_time_s=time.perf_counter() - wall0)

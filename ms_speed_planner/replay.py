@@ -220,6 +220,12 @@ class _Harness:
         self.pending_profiles: list[tuple[int, Any]] = []
         self.late_odometry_ticks = 0
         self.late_path_ticks = 0
+        self.settle_now = settle_s
+        self.settle_max = settle_s
+        self._odom_pending = False
+        self._odom_s: tuple[float, float | None] | None = None
+        self.road = None
+        self.vehicle: TrackingVehicle | None = None
         self.stopped_at_ns: int | None = None
         self.first_command_ns: int | None = None
         self.wall_start = 0.0
@@ -525,40 +531,36 @@ class _Harness:
     # --------------------------------------------------------------------------------- the loop
     def run(self, inputs: list[_Input]) -> None:
         """Play ``inputs`` through the node in lock-step until the end (open loop) or the stop (closed loop)."""
-        from rclpy.duration import Duration
-
         cfg = self.config
         t_first = inputs[0].t_ns
         odoms = [m for m in inputs if m.topic == self.odom_topic]
-        t_last = inputs[-1].t_ns
         recorded_span_s = (odoms[-1].t_ns - odoms[0].t_ns) / _NS
         if self.closed_loop:
             limit = self.max_duration_s if self.max_duration_s is not None else max(3.0 * recorded_span_s,
                                                                                    recorded_span_s + 300.0)
             t_end = odoms[0].t_ns + int(limit * _NS)
         else:
-            t_end = t_last
+            t_end = inputs[-1].t_ns
         # pre-roll: one tick before the first message, so that the node's clock runs before its inputs
         # arrive (it dates them on receipt) and its timer is seen to tick on this clock
         self.sim_start_ns = t_first - self.period_ns
         self.wall_start = time.monotonic()
         self._tick(self.sim_start_ns)
-        next_tick: int | None = t_first
-        vehicle: TrackingVehicle | None = None
+        next_tick = t_first
+        self.vehicle = None
         vehicle_t = 0
         next_odom = None
         road_cache: dict[bytes, tuple[Any, float]] = {}
-        path_road = None
+        self.road = None
         child_frame = odoms[0].msg.child_frame_id
+        frame = odoms[0].msg.header.frame_id
         i = 0
         last_progress = 0.0
         while True:
             candidates = [c for c in (inputs[i].t_ns if i < len(inputs) else None, next_odom, next_tick)
                           if c is not None]
-            if not candidates:
-                break
             t = min(candidates)
-            if t > t_end or (i >= len(inputs) and next_odom is None and not self.closed_loop):
+            if t > t_end:
                 break
             path_settle = None
             n_poses = None
@@ -577,66 +579,63 @@ class _Harness:
                         build_s = time.perf_counter() - t0
                         road_cache[m.data] = (road, build_s)
                     self._publish_input(m)
+                    # the node builds its road in its input callback: give it (generously) our build time
                     path_settle = max(path_settle or 0.0, 0.1 + 3.0 * build_s)
                     n_poses = len(m.msg.poses)
-                    if vehicle is not None and road is not path_road:
-                        vehicle.set_road(road, s_m=road.project(*vehicle.pose()[:2])[0])
-                    path_road = road
+                    if self.vehicle is not None and road is not self.road:
+                        self.vehicle.set_road(road, s_m=road.project(*self.vehicle.pose()[:2])[0])
+                    self.road = road
+                    self._odom_s = None
                 elif not self.closed_loop:
                     self._publish_input(m)
+                    p = m.msg.pose.pose.position
+                    self._note_odometry(p.x, p.y)
                 else:
                     self.writer.write(self.recorded_topic, m.t_ns, m.data)
-                    if vehicle is None:     # the first recorded pose starts the simulated vehicle
-                        if path_road is None:
+                    if self.vehicle is None:     # the first recorded pose starts the simulated vehicle
+                        if self.road is None:
                             continue        # no path yet: the vehicle starts at the first pose after one
                         p = m.msg.pose.pose.position
-                        s0, _ = path_road.project(p.x, p.y)
-                        vehicle = TrackingVehicle(path_road, s_m=s0, v_mps=abs(m.msg.twist.twist.linear.x),
-                                                  time_constant_s=self.tracking_time_constant_s)
+                        s0, _ = self.road.project(p.x, p.y)
+                        self.vehicle = TrackingVehicle(self.road, s_m=s0, v_mps=abs(m.msg.twist.twist.linear.x),
+                                                       time_constant_s=self.tracking_time_constant_s)
                         vehicle_t = m.t_ns
                         self._publish_input(m)
+                        self._note_odometry(p.x, p.y)
                         next_odom = m.t_ns + self.odom_period_ns
-            if self.closed_loop and vehicle is not None and next_odom is not None and t >= next_odom:
-                vehicle.advance((t - vehicle_t) / _NS)
+            if self.closed_loop and self.vehicle is not None and next_odom is not None and t >= next_odom:
+                self.vehicle.advance((t - vehicle_t) / _NS)
                 vehicle_t = t
-                x, y, heading, yaw_rate = vehicle.pose()
-                msg = bags.odometry_message(stamp_ns=t, frame_id=odoms[0].msg.header.frame_id,
-                                            child_frame_id=child_frame, x_m=x, y_m=y, yaw_rad=heading,
-                                            v_mps=vehicle.v_mps, yaw_rate_rps=yaw_rate)
+                x, y, heading, yaw_rate = self.vehicle.pose()
+                msg = bags.odometry_message(stamp_ns=t, frame_id=frame, child_frame_id=child_frame, x_m=x, y_m=y,
+                                            yaw_rad=heading, v_mps=self.vehicle.v_mps, yaw_rate_rps=yaw_rate)
                 data = bags.serialize(msg, bags.ODOMETRY)
                 self.pub_odom.publish(data)
                 self.writer.write(self.odom_topic, t, data)
+                self._note_odometry(x, y, s_m=self.vehicle.s_m)
                 next_odom = t + self.odom_period_ns
             if path_settle is not None:
                 self._settle_path(path_settle)
-            is_tick = next_tick is not None and t >= next_tick
-            if is_tick:
-                self.pub_odom.wait_for_all_acked(Duration(seconds=1.0))
-                self._spin_for(self.settle_s)
+            if self._odom_pending:
+                # the node's executor takes its odometry a few ms after it arrives: wait before the clock moves
+                self._spin_for(self.settle_now)
+                self._odom_pending = False
             self._pace(t)
-            if not is_tick:
+            if t < next_tick:
                 self._publish_clock(t)
                 self._drain()
                 continue
             values, message, level = self._tick(t)
             next_tick = t + self.period_ns
             self._flush_profiles(values, t)
-            if n_poses is not None and values.get("path_points") != str(n_poses):
-                self.late_path_ticks += 1
+            self._check_inputs_used(values, n_poses)
             mode = values.get("mode")
             if mode in COMMAND_MODES and self.first_command_ns is None:
                 self.first_command_ns = t
-            if self.closed_loop and vehicle is not None:
+            if self.closed_loop and self.vehicle is not None:
                 if mode in COMMAND_MODES and self.last_target is not None and self.last_target[0] == t:
-                    vehicle.command(v_mps=self.last_target[1], horizon_s=self.period_s)
-                    try:
-                        s_node = float(values.get("s_m", "nan"))
-                    except ValueError:
-                        s_node = math.nan
-                    if math.isfinite(s_node) and abs(s_node - vehicle.s_m) > max(0.05, 1e-5 * vehicle.s_m) \
-                            and vehicle.v_mps * self.odom_period_ns / _NS > 0.1:
-                        self.late_odometry_ticks += 1
-                if mode == "stopped" and vehicle.v_mps == 0.0 and self.stopped_at_ns is None:
+                    self.vehicle.command(v_mps=self.last_target[1], horizon_s=self.period_s)
+                if mode == "stopped" and self.vehicle.v_mps == 0.0 and self.stopped_at_ns is None:
                     self.stopped_at_ns = t
                     t_end = min(t_end, t + self.end_hold_ns)
             if self.first_command_ns is None and (t - t_first) / _NS > 30.0 + 10.0 * self.period_s:
@@ -645,12 +644,51 @@ class _Harness:
             if self.progress is not None and time.monotonic() - last_progress > 1.0:
                 last_progress = time.monotonic()
                 span = (t_end - t_first) / _NS if not self.closed_loop else recorded_span_s
-                self.progress((t - t_first) / _NS, span)
+                self.progress(min((t - t_first) / _NS, span), span)
         self.sim_end_ns = self.clock_ns or t_first
         if self.closed_loop:
             for m in inputs[i:]:      # the rest of the recorded drive, for comparison
                 if m.topic == self.odom_topic:
                     self.writer.write(self.recorded_topic, m.t_ns, m.data)
+
+    def _note_odometry(self, x_m: float, y_m: float, *, s_m: float | None = None) -> None:
+        """Remember where the last two published odometry messages put the vehicle on the road."""
+        self._odom_pending = True
+        if self.road is None:
+            return
+        if s_m is None:
+            guess = self._odom_s[0] if self._odom_s else None
+            s_m = self.road.project(x_m, y_m, s_guess_m=guess)[0] if guess is not None else \
+                self.road.project(x_m, y_m)[0]
+        self._odom_s = (s_m, self._odom_s[0] if self._odom_s else None)
+
+    def _check_inputs_used(self, values: Mapping[str, str], n_poses: int | None) -> None:
+        """
+        Check that the tick used the last Path and odometry published; adapt the settling time.
+
+        The node reports where it projected the vehicle (``s_m``); a tick that
+        used the previous odometry shows the position of that one.  Each such
+        tick doubles the settling time (at most 0.1 s); good ticks let it
+        decay back to ``settle_s``.
+        """
+        if n_poses is not None and values.get("path_points") != str(n_poses):
+            self.late_path_ticks += 1
+        if not self._odom_s or self._odom_s[1] is None or values.get("mode") != "planning":
+            return
+        try:
+            s_node = float(values.get("s_m", "nan"))
+        except ValueError:
+            return
+        now, before = self._odom_s
+        tol = max(0.02, 2e-6 * abs(now))     # s_m is printed with 6 significant digits
+        if not math.isfinite(s_node) or abs(now - before) <= 2.0 * tol:
+            return
+        if abs(s_node - now) > tol:
+            self.late_odometry_ticks += 1
+            self.settle_now = min(2.0 * self.settle_now, 0.1)
+        else:
+            self.settle_now = max(self.settle_s, 0.95 * self.settle_now)
+        self.settle_max = max(self.settle_max, self.settle_now)
 
     def finish(self) -> dict:
         """Collect the last outputs, stop the node, check that nothing was lost; return the replay figures."""
@@ -676,7 +714,7 @@ class _Harness:
                 "rate_cap": self.rate if (self.rate > 0 and math.isfinite(self.rate)) else None,
                 "ticks": self.ticks_stepped, "tick_answers": sum(1 for a in self.answers if "mode" in a[1]),
                 "unexpected_ticks": len(self.unexpected_ticks), "late_odometry_ticks": self.late_odometry_ticks,
-                "late_path_ticks": self.late_path_ticks,
+                "late_path_ticks": self.late_path_ticks, "settle_s": {"min": self.settle_s, "max": self.settle_max},
                 "received": dict(self.counts), "received_by_second_subscriber": audit,
                 "lost_events": {k: v for k, v in self.lost.items() if v}}
 
@@ -732,7 +770,7 @@ def replay(*, bag: str | os.PathLike, out: str | os.PathLike, closed_loop: bool 
            path_topic: str = bags.DEFAULT_PATH_TOPIC, odom_topic: str = bags.DEFAULT_ODOM_TOPIC,
            tracking_time_constant_s: float = 0.0, odom_rate_hz: float = 20.0, end_hold_s: float = 2.0,
            max_duration_s: float | None = None, startup_timeout_s: float = 120.0,
-           tick_timeout_s: float = 60.0, settle_s: float = 0.002, node_executable: str | None = None,
+           tick_timeout_s: float = 60.0, settle_s: float = 0.005, node_executable: str | None = None,
            progress: Callable[[float, float], None] | None = None) -> ReplayResult:
     """
     Replay a recorded drive through the speed_planner node and record the results.
@@ -767,7 +805,8 @@ def replay(*, bag: str | os.PathLike, out: str | os.PathLike, closed_loop: bool 
     startup_timeout_s, tick_timeout_s : float
         Wall-time limits for the node to come up and to answer one tick [s].
     settle_s : float
-        Wall time given to the node's input callbacks before each tick [s].
+        Wall time given to the node to take each odometry message before the clock moves on; doubled
+        (up to 0.1 s) after a tick that used an older one, then decaying back [s].
     node_executable : str, optional
         Node executable (default: ``speed_planner_node`` next to this Python).
     progress : callable, optional

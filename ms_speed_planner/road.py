@@ -45,15 +45,22 @@ smoothing length l.  So the curvature is built directly instead:
    rounded polyline over a window [s - l/2, s + l/2].  This keeps straight
    lines and circular arcs exactly and the heading between curves, and turns
    each step of curvature into a linear ramp of length l, i.e. a clothoid as
-   in road design.  The window is as wide as the tolerance ``smoothing_m``
-   (delta) allows: it starts from the clothoid rule l = sqrt(24 delta /
-   |rho|) (a clothoid of length l into radius 1/rho shifts the curve inward
-   by l^2 rho / 24) and is then updated four times by sqrt(delta /
-   deviation), the deviation being the distance of the finished road from
-   the rounded polyline.  It is kept within 2-500 m, grows by at most
-   0.25 m per m, is averaged over +-5 m (three passes) so that its slope is
-   continuous, which makes the curvature continuous, and it never reaches
-   beyond the road's ends.
+   in road design.  The window starts at three local waypoint spacings (the
+   scale of the rounding's artefacts: consecutive arcs of a sampled curve
+   differ in curvature), at most 500 m, and is narrowed four times by
+   sqrt(delta / deviation) where the finished road would be farther than the
+   tolerance ``smoothing_m`` (delta) from the rounded polyline.  It is kept
+   within 2-500 m, grows by at most 0.25 m per m, is averaged over +-5 m
+   (three passes) so that its slope is continuous, which makes the
+   curvature continuous, and it never reaches beyond the road's ends.
+   Tying the window to the spacing makes the smoothing nearly idempotent:
+   a road resampled every 2 m and built again from the samples (as the node
+   does with a Path) keeps its length and curvature (A1: within 1e-5 1/m;
+   Furka: 0.7 m shorter, curvature within 3 % of its peak).  A window as
+   wide as the tolerance allows, tried first, smoothed again at every pass:
+   the rebuilt Furka was 28 m shorter and its sharpest hairpin 20 % wider.
+   The price: a dense noisy trace (GPS every metre) is not denoised beyond
+   three spacings; resample it coarser first.
 3. **Drift correction.**  Integrating that heading cuts every curve a
    little, and the cuts add up (about 0.5 m per hairpin, all the same way up
    a zig-zag pass).  The offset from the rounded polyline is constant except
@@ -69,8 +76,9 @@ smoothing length l.  So the curvature is built directly instead:
 So ``smoothing_m`` is the largest distance the smoothing may move the road
 away from the rounded polyline (PlannerConfig.road_smoothing_m calls it an
 RMS tolerance; here it is nearer a maximum): the distance to the waypoints
-comes out at most 2.2 m for 2 m.  At ``smoothing_m = 0`` the road is the
-rounded polyline with 2 m curvature ramps.
+comes out at most 2.2 m for 2 m on the bundled roads.  At
+``smoothing_m = 0`` the road is the rounded polyline with 2 m curvature
+ramps.
 
 Measured (``smoothing_m = 2``; curvature sampled every 1 m; the three-point
 circle through consecutive waypoints is given for reference):
@@ -80,21 +88,21 @@ road                        length   |rho|     R min  3-pt circle  1 m with   la
                             vs poly  max       [m]    R min [m]    |rho| >    jump in  off road
                                      [1/m]                         1/250 m    1 m      max [m]
 ==========================  =======  ========  =====  ===========  =========  =======  ========
-a1_s_firenze_arezzo_chiusi  -0.02 %  0.00359   278    285          0          4.8e-5   2.2
+a1_s_firenze_arezzo_chiusi  -0.02 %  0.00360   278    285          0          6.3e-5   2.1
 a16_e_baiano_avellino       +0.04 %  0.00601   166    293          106        7.9e-5   2.1
-alps_furka_pass_west        -0.24 %  0.123     8.1    7.3          4005       8.9e-3   2.2
+alps_furka_pass_west        -0.12 %  0.143     7.0    7.3          4195       1.0e-2   2.1
 ==========================  =======  ========  =====  ===========  =========  =======  ========
 
-(Over the other shared routes: A1 northbound 289 m, A23 538 m / 644 m,
-A27 291 m, A16 westbound 196 m, Susten 10 m, Grimsel 14 m, Splugen 3.8 m
-where the data has a 2.8 m three-point radius.)  The A16's smallest radius
-is at waypoints 37-38, a 10 deg and a 23 deg corner 71 m apart between
-481 m and 367 m segments: taking the long segments as straight, as this
-method does, the turn has to happen near those two waypoints; the
-three-point circle assumes that the road curves all along the long
-segments.  The data cannot tell; a larger ``smoothing_m`` spreads such
-corners more (A16 R min 258 m at 5 m, 279 m at 10 m; A1 334 m / 353 m;
-Furka 11 m / 15 m; the waypoints then 5 m / 10 m off the road).
+(Over the other shared routes: A1 northbound 292 m, A23 538 m / 644 m,
+A27 291 m, A16 westbound 196 m, Susten 9.4 m, Grimsel 12 m, Splugen 2.8 m,
+as its three-point radius.)  The A16's smallest radius is at waypoints
+37-38, a 10 deg and a 23 deg corner 71 m apart between 481 m and 367 m
+segments: taking the long segments as straight, as this method does, the
+turn has to happen near those two waypoints; the three-point circle assumes
+that the road curves all along the long segments.  The data cannot tell; a larger ``smoothing_m`` spreads such
+corners more (A16 R min 257 m at 5 m, 281 m at 10 m, the waypoints then up
+to 5 m / 10 m off the road; A1 307 m at either, where three spacings are
+the limit; the Furka does not change).
 
 Known limits: the first and last half segments are straight (a polyline's
 first segment is a chord) and the end segments may turn by up to about a
@@ -102,12 +110,13 @@ degree as the corners next to them are fitted through their waypoints, so
 curvature is not reliable within about one segment of either end.  Where a
 straight meets a densely sampled curve, the fit through the waypoints
 overshoots by a few per cent (a 90 deg, R = 100 m turn sampled every 20 m:
-+3 % in the curve, -1.4 % reverse curvature before it).  An isolated corner
++4 % in the curve, -2 % reverse curvature before it; a 90 deg corner at a
+single waypoint between collinear ones: -9 %).  An isolated corner
 much sharper than its neighbours (83 deg at one Susten waypoint) is rounded
 inside the waypoint by up to 15 % of the shorter segment plus
-``smoothing_m`` (8.7 m there).
+``smoothing_m`` (7.5 m there).
 
-Cost: building the 129 km A1 takes about 0.5 s; ``curvature`` of 100
+Cost: building the 129 km A1 takes about 0.35 s; ``curvature`` of 100
 points 4 us, ``position`` 8 us, ``speed_limit`` 3 us, ``project`` 11 us with
 a guess and 0.4 ms without.
 """
@@ -156,7 +165,8 @@ _MAX_TURN_DEG = 175.0         # a larger turn at one waypoint means the path dou
 _CORRECTION_ITERATIONS = 6
 _MAX_SHIFT_FRACTION = 0.15    # largest move of a control vertex / its shorter segment
 _MIN_SHARE = 0.1              # smallest share of a segment given to either end vertex
-_WINDOW_MIN_M = 2.0           # heading-averaging window: shortest
+_SPACINGS_PER_WINDOW = 3.0    # heading-averaging window: widest, in waypoint spacings
+_WINDOW_MIN_M = 2.0           # ... shortest
 _WINDOW_MAX_M = 500.0         # ... longest
 _WINDOW_SLOPE = 0.25          # ... fastest growth along the road [m/m]
 _WINDOW_SMOOTHING_M = 5.0     # ... half width of the averages that make it smooth
@@ -474,21 +484,22 @@ def _smooth_polyline(x_m: np.ndarray, y_m: np.ndarray, smoothing_m: float) -> _G
                            np.maximum.accumulate((source - ramp)[::-1])[::-1] + ramp)
         return np.clip(reach, _DRIFT_MIN_M, _DRIFT_MAX_M)
 
-    # first guess from the clothoid rule, shift = L^2 kappa / 24 = smoothing_m, on the curvature
-    # averaged over twice the local waypoint spacing
+    # the window starts at a few waypoint spacings, the scale of the rounding's artefacts, and is
+    # only ever narrowed from there: a dense polyline (a resampled road) is then hardly changed
     seg = np.diff(pieces.u0_m[0::2])
     spacing = np.interp(u, pieces.u0_m[0::2][:-1] + 0.5 * seg, seg) if len(seg) else np.full_like(u, total)
-    theta, _ = integrate(admissible(2.0 * spacing))
-    window = admissible(np.sqrt(24.0 * smoothing_m / np.maximum(np.abs(np.gradient(theta, h)), 1e-12)))
+    widest = admissible(_SPACINGS_PER_WINDOW * spacing)
+    window = widest
     for iteration in range(_WINDOW_ITERATIONS + 1):
         theta, c = integrate(window)
         z = c + _drift_correction(u, r - c, drift_scale(window))
         deviation = np.abs(z - r)
         if iteration == _WINDOW_ITERATIONS:
             break
-        # widen the window where the road is closer to the polyline than smoothing_m, narrow it elsewhere
+        # narrow the window where the road is farther than smoothing_m from the polyline, widen it
+        # (up to its start) where it is closer
         ratio = np.sqrt(smoothing_m / np.maximum(deviation, 1e-9))
-        window = admissible(window * np.clip(ratio, 0.6, 1.6))
+        window = admissible(np.minimum(window * np.clip(ratio, 0.6, 1.6), widest))
     s = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(z)))])
     heading = np.unwrap(np.angle(np.gradient(z, s)))
     curvature = np.gradient(heading, s)
@@ -638,7 +649,15 @@ class Road:
         """
         Sample the road every ``ds_m`` metres from 0, with both ends included.
 
-        The last interval is the remainder, in (0, ``ds_m``].
+        Parameters
+        ----------
+        ds_m : float
+            Spacing [m], > 0.  The last interval is the remainder, in (0, ``ds_m``].
+
+        Returns
+        -------
+        RoadSamples
+            Arc length, position, heading, curvature and speed limit at each sample.
         """
         ds = _positive(ds_m, "ds_m", self.source)
         count = int(math.floor(self.length_m / ds + 1e-9))

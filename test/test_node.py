@@ -24,7 +24,7 @@ from rosutil import (NodeProcess, Peer, diagnostic_status, diagnostic_values, le
                      path_msg, road_path_msg, ros_domain, time_msg)
 
 from ms_speed_planner.config import PlannerConfig  # noqa: E402
-from ms_speed_planner.road import load_road  # noqa: E402
+from ms_speed_planner.road import Road, load_road  # noqa: E402
 
 ROUTES = Path(__file__).resolve().parent.parent / "ms_speed_planner" / "data" / "routes"
 NODE = "/speed_planner"
@@ -157,7 +157,10 @@ def test_drives_a_real_road_within_limits_and_stops_at_the_end(tmp_path):
     """
     from rosgraph_msgs.msg import Clock
 
-    road = winding_slice()
+    path = road_path_msg(winding_slice(), step_m=2.0)
+    # the vehicle drives, and the limits are checked, on the road as the node builds it from the Path
+    road = Road.from_points([p.pose.position.x for p in path.poses], [p.pose.position.y for p in path.poses],
+                            smoothing_m=DEFAULTS.road_smoothing_m)
     length = road.length_m
     dt = 1.0 / DEFAULTS.rate_hz
     with ros_domain(tmp_path) as domain, Peer(domain) as peer, \
@@ -165,7 +168,6 @@ def test_drives_a_real_road_within_limits_and_stops_at_the_end(tmp_path):
         h = PlannerHarness(peer)
         h.wait_connected()
         peer.wait_for_subscribers(h.pub_clock)
-        path = road_path_msg(road, step_m=10.0)
         h.pub_path.publish(path)
         t, s, v = 1.0, 0.0, 0.0
         while not h.diag.messages:  # the first /clock messages may come before the node's timer is armed
@@ -194,7 +196,7 @@ def test_drives_a_real_road_within_limits_and_stops_at_the_end(tmp_path):
             if not republished and s > 0.5 * length:
                 # a new Path (the same road, sent again) mid-way: replan without resetting the MSI
                 msi_before_new_path = h.msi.messages[-1].data
-                h.pub_path.publish(road_path_msg(road, step_m=10.0))
+                h.pub_path.publish(path)
                 republished = True
             zero_run = zero_run + 1 if (v_cmd == 0.0 and s > length - 5.0) else 0
             if zero_run >= 20:
@@ -370,6 +372,14 @@ def test_bad_messages_are_rejected_with_a_diagnostic_and_the_node_keeps_running(
                            and "frame" in st.message, 10.0, "an ERROR diagnostic for odometry in another frame",
                            since=since)
         vehicle.frame_id = "map"
+
+        # off the path: 20 m to the left of it (max_lateral_offset_m = 5 m) -> WARN, still planning
+        x0, y0 = vehicle.x, vehicle.y
+        vehicle.x, vehicle.y = x0 - 20.0 * math.sin(vehicle.yaw), y0 + 20.0 * math.cos(vehicle.yaw)
+        st = h.wait_status(lambda st, kv: "from the path" in st.message, 10.0, "an off-path warning",
+                           since=len(h.diag.messages))
+        assert level_of(st) >= WARN and abs(float(diagnostic_values(st)["lateral_offset_m"]) - 20.0) < 1.0
+        vehicle.x, vehicle.y = x0, y0
 
         # still planning and still answering afterwards
         n_cmd = len(h.target.messages)

@@ -111,7 +111,8 @@ def test_sharp_polyline_corner_is_rounded_not_kinked():
     road = Road.from_points(np.concatenate([leg, np.full(6, 300.0)]), np.concatenate([np.zeros(7), leg[1:]]))
     rho = road.curvature(np.arange(0.0, road.length_m, 0.5))
     assert 20.0 < 1.0 / rho.max() < 60.0
-    assert rho.min() > -0.1 * rho.max()
+    # passing (nearly) through the corner waypoint costs a small reverse curve before and after it
+    assert rho.min() > -0.15 * rho.max()
     assert np.sum(rho) * 0.5 == pytest.approx(math.pi / 2.0, abs=0.01)
 
 
@@ -210,6 +211,22 @@ def test_bundled_road_passes_near_its_waypoints(bundled, name):
     assert np.max(np.abs(offsets)) < 3.0                 # smoothing_m = 2 m
     assert len(road.waypoint_s_m) == len(col["x_m"])
     assert np.all(np.diff(road.waypoint_s_m) > 0.0)
+
+
+@pytest.mark.parametrize("name", ["a16_e_baiano_avellino", "alps_furka_pass_west"])
+def test_rebuilding_a_resampled_road_keeps_it(bundled, name):
+    # the node builds its road from a Path of samples of the planner's road
+    road, _ = bundled[name]
+    samples = road.resample(2.0)
+    again = Road.from_points(samples.x_m, samples.y_m, source="<Path message>")
+    assert again.length_m == pytest.approx(road.length_m, rel=2e-4)
+    s = np.arange(10.0, road.length_m - 10.0, 25.0)
+    x, y = road.position(s)
+    found = np.array([again.project(a, b, s_guess_m=t)[0] for a, b, t in zip(x, y, s)])
+    rho = road.curvature(s)
+    assert np.max(np.abs(again.curvature(found) - rho)) < 0.05 * np.max(np.abs(rho))
+    offsets = [again.project(a, b, s_guess_m=t)[1] for a, b, t in zip(x, y, s)]
+    assert np.max(np.abs(offsets)) < 0.5
 
 
 # ------------------------------------------------------------------------------------------------
