@@ -224,6 +224,7 @@ class SpeedPlannerNode(Node):
         self._closing = False
         self._pending_road: tuple[Road, str, int] | None = None
         self._path_frame: str | None = None     # frame of the last accepted path
+        self._odom_frame: str | None = None     # frame of the last finite odometry (accepted or not)
         self._odom: _OdomSample | None = None
         self._odom_queue: collections.deque[_OdomSample] = collections.deque(maxlen=ODOM_QUEUE_LENGTH)
         self._input_errors: dict[str, tuple[str, int]] = {}  # kind -> (message, node-clock ns)
@@ -300,6 +301,7 @@ class SpeedPlannerNode(Node):
 
     # -------------------------------------------------------------------------- inputs
     def _now_ns(self) -> int:
+        """Return the node clock's time [ns] (sim time with use_sim_time)."""
         return self.get_clock().now().nanoseconds
 
     def _reject(self, kind: str, message: str) -> None:
@@ -335,13 +337,14 @@ class SpeedPlannerNode(Node):
                 pass
 
     def _take_path(self, msg: Path) -> None:
+        """Check a Path (poses, frame, finiteness), build its Road and queue it; reject it otherwise."""
         frame = msg.header.frame_id
         n = len(msg.poses)
         if n == 0:
             self._reject("path", "the Path has no poses (empty path)")
             return
         with self._lock:
-            odom_frame = self._odom.frame_id if self._odom is not None else None
+            odom_frame = self._odom_frame
         if odom_frame is not None and frame != odom_frame:
             self._reject("path", f"the Path is in frame '{frame}' but the odometry is in frame '{odom_frame}'; "
                                  "the planner does not transform: publish both in one frame")
@@ -369,6 +372,7 @@ class SpeedPlannerNode(Node):
             self._input_errors.pop("path", None)
 
     def _take_odom(self, msg: Odometry) -> None:
+        """Check an Odometry (finiteness, frame) and keep it as the latest sample; reject it otherwise."""
         p, tw = msg.pose.pose.position, msg.twist.twist
         q = msg.pose.pose.orientation
         fields = {"pose.position.x": p.x, "pose.position.y": p.y, "pose.orientation": q.x + q.y + q.z + q.w,
@@ -380,6 +384,7 @@ class SpeedPlannerNode(Node):
         frame = msg.header.frame_id
         with self._lock:
             path_frame = self._path_frame
+            self._odom_frame = frame  # also when rejected: a path may then follow the odometry to a new frame
         if path_frame is not None and frame != path_frame:
             self._reject("odometry", f"the Odometry is in frame '{frame}' but the path is in frame "
                                      f"'{path_frame}'; the planner does not transform: publish both in one frame")
@@ -423,6 +428,7 @@ class SpeedPlannerNode(Node):
             self._tick_lock.release()
 
     def _tick(self, cfg: PlannerConfig, now: int, report: _TickReport) -> None:
+        """Take the inputs, update the passenger, then command: wait, safe stop, plan or final stop."""
         with self._lock:
             pending, self._pending_road = self._pending_road, None
             odom = self._odom
@@ -611,6 +617,7 @@ class SpeedPlannerNode(Node):
 
     # -------------------------------------------------------------------------- outputs
     def _publish_command(self, v_mps: float, a_mps2: float) -> None:
+        """Publish the target speed [m/s] and acceleration [m/s^2] (and remember the speed)."""
         self._cmd_v_mps = v_mps
         self._pub_speed.publish(Float64(data=float(v_mps)))
         self._pub_accel.publish(Float64(data=float(a_mps2)))
@@ -655,6 +662,7 @@ class SpeedPlannerNode(Node):
         self._pub_markers.publish(MarkerArray(markers=[marker]))
 
     def _add_input_errors(self, now: int, report: _TickReport) -> None:
+        """Add the rejections of the last INPUT_ERROR_HOLD_S to the report (ERROR); forget older ones."""
         with self._lock:
             for kind, (message, when) in list(self._input_errors.items()):
                 if (now - when) * 1e-9 > INPUT_ERROR_HOLD_S or now < when:
@@ -672,6 +680,7 @@ class SpeedPlannerNode(Node):
                 "target_speed_mps": self._cmd_v_mps if self._cmd_v_mps is not None else float("nan")}
 
     def _publish_report(self, cfg: PlannerConfig, report: _TickReport) -> None:
+        """Publish the tick's diagnostic status."""
         values = self._base_values(cfg, report.mode)
         values.update(report.values)
         self._last_values = values
@@ -679,6 +688,7 @@ class SpeedPlannerNode(Node):
         self._publish_diagnostic(report.level, message, values)
 
     def _publish_diagnostic(self, level: int, message: str, values: dict) -> None:
+        """Publish one DiagnosticStatus named DIAGNOSTIC_NAME on /diagnostics (floats with 6 digits)."""
         status = DiagnosticStatus(level=bytes([level]), name=DIAGNOSTIC_NAME, message=message,
                                   hardware_id=self.get_fully_qualified_name())
         status.values = [KeyValue(key=k, value=f"{v:.6g}" if isinstance(v, float) else str(v).lower()
@@ -730,6 +740,7 @@ def main(args: list[str] | None = None) -> int:
 
 
 def _run(args: list[str] | None) -> int:
+    """Initialise rclpy, spin the node on a MultiThreadedExecutor and clean up; return the exit code."""
     rclpy.init(args=args)
     node = None
     executor = None

@@ -265,7 +265,9 @@ class _Harness:
         self.executor.add_node(self.node)
         reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                               durability=DurabilityPolicy.VOLATILE)
-        self.pub_clock = self.node.create_publisher(Clock, "/clock", 10)
+        # as the node's TimeSource subscribes: best effort, the latest only (re-sent if a tick is not answered)
+        self.pub_clock = self.node.create_publisher(Clock, "/clock", QoSProfile(
+            depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST))
         self.pub_path = self.node.create_publisher(PathMsg, self.path_topic, reliable)
         self.pub_odom = self.node.create_publisher(Odometry, self.odom_topic, reliable)
         self._Clock = Clock
@@ -326,6 +328,7 @@ class _Harness:
             if time.monotonic() > deadline:
                 raise ReplayError("the harness could not connect to the node's outputs")
             self.executor.spin_once(timeout_sec=0.05)
+        self._spin_for(0.3)   # and the node's writers to see our readers
 
     def _node_publishers(self) -> list[tuple[str, str]]:
         try:
@@ -448,9 +451,10 @@ class _Harness:
 
     # --------------------------------------------------------------------------------- clock
     def _publish_clock(self, t_ns: int) -> None:
-        from builtin_interfaces.msg import Time
-
-        self.pub_clock.publish(self._Clock(clock=Time(sec=t_ns // _NS, nanosec=t_ns % _NS)))
+        store = bags.typestore()
+        msg = store.types["rosgraph_msgs/msg/Clock"](clock=store.types["builtin_interfaces/msg/Time"](
+            sec=t_ns // _NS, nanosec=t_ns % _NS))
+        self.pub_clock.publish(bags.serialize(msg, "rosgraph_msgs/msg/Clock"))
         self.clock_ns = t_ns
 
     def _pace(self, t_ns: int) -> None:
@@ -546,6 +550,7 @@ class _Harness:
         self.sim_start_ns = t_first - self.period_ns
         self.wall_start = time.monotonic()
         self._tick(self.sim_start_ns)
+        self._audit_baseline()
         next_tick = t_first
         self.vehicle = None
         vehicle_t = 0
@@ -617,13 +622,14 @@ class _Harness:
             if path_settle is not None:
                 self._settle_path(path_settle)
             if self._odom_pending:
-                # the node's executor takes its odometry a few ms after it arrives: wait before the clock moves
-                self._spin_for(self.settle_now)
+                # the node's executor takes its odometry a few ms after it arrives: wait before the clock
+                # moves (the node is idle then, and our subscriptions queue whatever comes)
+                time.sleep(self.settle_now)
                 self._odom_pending = False
             self._pace(t)
             if t < next_tick:
                 self._publish_clock(t)
-                self._drain()
+                self.executor.spin_once(timeout_sec=0.0)
                 continue
             values, message, level = self._tick(t)
             next_tick = t + self.period_ns
@@ -650,6 +656,24 @@ class _Harness:
             for m in inputs[i:]:      # the rest of the recorded drive, for comparison
                 if m.topic == self.odom_topic:
                     self.writer.write(self.recorded_topic, m.t_ns, m.data)
+
+    def _audit_baseline(self) -> None:
+        """
+        After the pre-roll tick, let the second subscriber catch up and note any difference.
+
+        A reader can see the node's writer a moment before the writer sees
+        the reader; what the node published in that moment (only the
+        pre-roll status) is not a loss.  The difference left after 2 s is the
+        baseline of the final comparison.
+        """
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.02)
+            with self._audit_lock:
+                if all(self.audit_counts[t] >= self.counts[t] for t in self.counts):
+                    break
+        with self._audit_lock:
+            self.audit_baseline = {t: self.counts[t] - self.audit_counts[t] for t in self.counts}
 
     def _note_odometry(self, x_m: float, y_m: float, *, s_m: float | None = None) -> None:
         """Remember where the last two published odometry messages put the vehicle on the road."""
@@ -708,6 +732,7 @@ class _Harness:
             time.sleep(0.05)
         with self._audit_lock:
             audit = dict(self.audit_counts)
+        baseline = {t: n for t, n in getattr(self, "audit_baseline", {}).items() if n}
         sim_s = (self.sim_end_ns - self.sim_start_ns) / _NS
         return {"sim_duration_s": sim_s, "wall_time_s": wall,
                 "speed_sim_s_per_wall_s": sim_s / wall if wall > 0 else math.nan,
@@ -716,6 +741,7 @@ class _Harness:
                 "unexpected_ticks": len(self.unexpected_ticks), "late_odometry_ticks": self.late_odometry_ticks,
                 "late_path_ticks": self.late_path_ticks, "settle_s": {"min": self.settle_s, "max": self.settle_max},
                 "received": dict(self.counts), "received_by_second_subscriber": audit,
+                "second_subscriber_missed_before_start": baseline,
                 "lost_events": {k: v for k, v in self.lost.items() if v}}
 
     def stop_node_only(self) -> None:
@@ -747,8 +773,9 @@ def message_gaps(figures: Mapping[str, Any]) -> list[str]:
     received, audit = figures["received"], figures["received_by_second_subscriber"]
     for topic, n in figures["lost_events"].items():
         problems.append(f"{topic}: the middleware reported {n} lost message(s)")
+    baseline = figures.get("second_subscriber_missed_before_start", {})
     for topic, n in received.items():
-        if audit.get(topic, 0) != n:
+        if audit.get(topic, 0) + baseline.get(topic, 0) != n:
             problems.append(f"{topic}: recorded {n}, the second subscriber received {audit.get(topic, 0)}")
     if figures["tick_answers"] != figures["ticks"]:
         problems.append(f"/diagnostics: {figures['ticks']} ticks, {figures['tick_answers']} tick statuses")

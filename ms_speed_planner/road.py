@@ -66,9 +66,10 @@ smoothing length l.  So the curvature is built directly instead:
    a zig-zag pass).  The offset from the rounded polyline is constant except
    within half a window of a change of curvature, so a cubic smoothing
    spline of it (``make_smoothing_spline``), with a cut-off length of four
-   windows there, falling by 1 m per m away from it (10-2000 m, set through
-   the weights so that the spline stays C2 however the cut-off varies),
-   pulls the road back without adding curvature kinks.
+   windows there, falling by 1 m per m away from it and growing again in
+   the middle of long straights (10-2000 m, set through the weights so that
+   the spline stays C2 however the cut-off varies), pulls the road back
+   without adding curvature kinks.
 4. **Tables.**  The road is tabulated every 0.25-1 m (1/20 of the smallest
    corner radius), re-parameterised by its true arc length (sum of chords);
    heading and curvature come from finite differences of the positions.
@@ -482,7 +483,14 @@ def _smooth_polyline(x_m: np.ndarray, y_m: np.ndarray, smoothing_m: float) -> _G
         ramp = h * np.arange(len(u))      # the cut-off falls off by 1 m per m away from a change
         reach = np.maximum(np.maximum.accumulate(source + ramp) - ramp,
                            np.maximum.accumulate((source - ramp)[::-1])[::-1] + ramp)
-        return np.clip(reach, _DRIFT_MIN_M, _DRIFT_MAX_M)
+        # farther on (the middle of a long straight) the offset is pinned on both sides and the
+        # cut-off may grow again, which saves knots
+        near[[0, -1]] = True
+        index = np.arange(len(u))
+        before = np.maximum.accumulate(np.where(near, index, 0))
+        after = np.minimum.accumulate(np.where(near, index, len(u) - 1)[::-1])[::-1]
+        free = h * np.minimum(index - before, after - index) - reach
+        return np.clip(np.maximum(reach, 0.5 * free), _DRIFT_MIN_M, _DRIFT_MAX_M)
 
     # the window starts at a few waypoint spacings, the scale of the rounding's artefacts, and is
     # only ever narrowed from there: a dense polyline (a resampled road) is then hardly changed

@@ -274,9 +274,6 @@ def level_of(status: Any) -> int:
 
 def road_path_msg(road: Any, *, frame_id: str = "map", step_m: float = 10.0, stamp: Any = None) -> Any:
     """Return a nav_msgs/Path sampling ``road`` every ``step_m`` (last point included)."""
-    from geometry_msgs.msg import PoseStamped
-    from nav_msgs.msg import Path as PathMsg
-
     s = np.r_[np.arange(0.0, road.length_m, step_m), road.length_m]
     x, y = road.position(s)
     heading = road.heading(s)
