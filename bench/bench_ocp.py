@@ -121,7 +121,7 @@ def run_cost(road, cost: str, ticks: int, baseline: OptiBaseline | None = None) 
     s = 0.0
     fast, base, iters, failures = [], [], [], 0
     for _ in range(ticks):
-        ds, rho, vmax = hp.window(s, float(x[IX_V]), config)
+        ds, rho, _, vmax = hp.window(s, float(x[IX_V]), config)
         if baseline is not None:
             base.append(baseline.solve(x.copy(), ds, rho, vmax, weights_from_config(config).as_array(),
                                        limits_from_config(config), config.susceptibility))

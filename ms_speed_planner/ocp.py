@@ -156,17 +156,18 @@ class SpeedOptimizer:
         a_n = b * rho
         node_cost = ca.Function("l", [x, rho, w], [stage_cost(w, v, 0.0, a_t, a_n, h_fun(x), x[IX_MSI])])
 
-        # parameters: x0, ds(N), rho(N+1), w(5), a_max, P
+        # parameters: x0, ds(N), rho(N+1), |rho| bound (N+1), w(5), a_max, P
         xs = [ca.SX.sym(f"x{k}", N_X) for k in range(n + 1)]
         us = [ca.SX.sym(f"u{k}") for k in range(n)]
         p_x0 = ca.SX.sym("x0", N_X)
         p_rho = ca.SX.sym("rho", n + 1)
+        p_rho_c = ca.SX.sym("rho_c", n + 1)
         p_a = ca.SX.sym("a_max")
         p_ds = ca.SX.sym("ds", n)
-        params_vec = ca.vertcat(p_x0, p_ds, p_rho, w, p_a, p_sus)
+        params_vec = ca.vertcat(p_x0, p_ds, p_rho, p_rho_c, w, p_a, p_sus)
         decision, g, obj = [], [], 0
         def accel(k):  # sqrt(a_t^2 + a_n^2) <= a_max, squared; node 0 is the given state
-            return xs[k][IX_A] ** 2 + (xs[k][IX_V] * p_rho[k]) ** 2 - p_a**2
+            return xs[k][IX_A] ** 2 + (xs[k][IX_V] * p_rho_c[k]) ** 2 - p_a**2
 
         # stage by stage (fatrop's structure detection): dynamics first, then the path constraint
         kinds = []
@@ -190,7 +191,9 @@ class SpeedOptimizer:
         self._g_kind = np.array(kinds)  # 0: dynamics (= 0), 1: acceleration (<= 0)
         if solver == "ipopt":
             opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                    "ipopt.tol": 1e-6, "ipopt.acceptable_tol": 1e-4, "ipopt.acceptable_iter": 5,
+                    # tol 1e-5 with a tight constraint tolerance: a third of the iterations of 1e-6
+                    "ipopt.tol": 1e-5, "ipopt.constr_viol_tol": 1e-6,
+                    "ipopt.acceptable_tol": 1e-4, "ipopt.acceptable_iter": 5,
                     "ipopt.mu_strategy": "adaptive", "ipopt.warm_start_init_point": "yes",
                     "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6,
                     "ipopt.mu_init": 1e-3, "ipopt.linear_solver": "mumps"}
@@ -219,7 +222,8 @@ class SpeedOptimizer:
 
     def solve(self, *, x0: np.ndarray, ds_m: np.ndarray, curvature_1pm: np.ndarray, v_max_mps: np.ndarray,
               weights: StageWeights, limits: Limits, susceptibility: float = 0.85,
-              max_iter: int = 200, timeout_s: float = 1.0) -> OcpSolution:
+              max_iter: int = 200, timeout_s: float = 1.0,
+              curvature_bound_1pm: np.ndarray | None = None) -> OcpSolution:
         """
         Solve one horizon from state ``x0``.
 
@@ -233,6 +237,10 @@ class SpeedOptimizer:
         curvature_1pm, v_max_mps : numpy.ndarray
             Curvature [1/m] and speed bound [m/s] at the N+1 nodes; beyond the
             end of the road the caller gives rho = 0 and v_max = v_min.
+        curvature_bound_1pm : numpy.ndarray, optional
+            |rho| [1/m] that the acceleration bound uses at each node (default
+            |curvature_1pm|); the planner gives the largest |rho| around the
+            node, so that a bend shorter than a step is not missed.
         weights : StageWeights
             Stage-cost weights (:func:`ms_speed_planner.cost.stage_weights`).
         limits : Limits
@@ -281,7 +289,10 @@ class SpeedOptimizer:
         lbx, ubx = lbx.ravel()[: self._n_dec], ubx.ravel()[: self._n_dec]
         lbg = np.where(self._g_kind == 0, 0.0, -np.inf)
         ubg = np.zeros(self._n_g)
-        p = np.concatenate([x0, ds_m, rho, weights.as_array(), [limits.a_max_mps2, susceptibility]])
+        rho_c = np.abs(rho) if curvature_bound_1pm is None else np.asarray(curvature_bound_1pm, dtype=float)
+        if rho_c.shape != (n + 1,) or not np.all(np.isfinite(rho_c)):
+            raise SolverError(f"curvature_bound_1pm must be {n + 1} finite values, got shape {rho_c.shape}")
+        p = np.concatenate([x0, ds_m, rho, rho_c, weights.as_array(), [limits.a_max_mps2, susceptibility]])
 
         guess = self._initial_guess(x0, vmax, ds_m)
         args = dict(x0=guess["x"], p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)

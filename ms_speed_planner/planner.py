@@ -115,9 +115,9 @@ class HorizonPlanner:
         return np.sqrt(config.v_min_mps**2 + a_max_share(config) * to_go)
 
     def window(self, s0_m: float, v0_mps: float, config: PlannerConfig
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """
-        Return (ds per step, curvature, v_max) of the horizon starting at ``s0_m``.
+        Return (ds per step, curvature, |curvature| bound, v_max) of the horizon starting at ``s0_m``.
 
         **Decision** (model.md section 2 asks for ds = v0 * 0.5 s): each step is
         ds_k = step_time_s * v_pred(s_k), with v_pred the previous plan's speed
@@ -143,18 +143,39 @@ class HorizonPlanner:
                 v = float(np.interp(s[k], prev[0], prev[1]))
             s[k + 1] = s[k] + self.step_time_s * max(v, v_floor)
         ds = np.diff(s)
-        rho = np.where(s <= length, self.road.curvature(np.minimum(s, length)), 0.0)
+        rho, rho_bound = self.curvature_window(s)
         vmax = np.minimum(self.speed_bound(s, config), self.stop_envelope(s, config))
         vmax[-1] = min(vmax[-1], float(np.interp(s[-1], self._env_s, self._env_v)))
-        return ds, rho, vmax
+        return ds, rho, rho_bound, vmax
+
+    def curvature_window(self, s_nodes_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Return the curvature at the nodes and the largest |curvature| around each node [1/m].
+
+        Around node k means from half a step before to half a step after it:
+        the acceleration bound uses that maximum, so that a bend shorter than a
+        step (a hairpin at speed) cannot fall between two nodes.  Zero beyond
+        the end of the road.
+        """
+        length = self.road.length_m
+        mid = 0.5 * (s_nodes_m[1:] + s_nodes_m[:-1])
+        lo = np.concatenate([[s_nodes_m[0]], mid])
+        hi = np.concatenate([mid, [s_nodes_m[-1]]])
+        frac = np.linspace(0.0, 1.0, 9)
+        pts = lo[:, None] + (hi - lo)[:, None] * frac[None, :]
+        inside = pts <= length
+        samples = np.where(inside, self.road.curvature(np.minimum(pts, length)), 0.0)
+        rho = np.where(s_nodes_m <= length, self.road.curvature(np.minimum(s_nodes_m, length)), 0.0)
+        return rho, np.abs(samples).max(axis=1)
 
     def solve(self, s0_m: float, x0: np.ndarray, config: PlannerConfig
               ) -> tuple[np.ndarray, np.ndarray, OcpSolution]:
         """
         Solve the horizon from road position ``s0_m`` and state ``x0``; return (ds, rho, solution).
         """
-        ds, rho, vmax = self.window(s0_m, float(x0[IX_V]), config)
+        ds, rho, rho_bound, vmax = self.window(s0_m, float(x0[IX_V]), config)
         sol = self.optimizer.solve(x0=x0, ds_m=ds, curvature_1pm=rho, v_max_mps=vmax,
+                                   curvature_bound_1pm=rho_bound,
                                    weights=weights_from_config(config), limits=limits_from_config(config),
                                    susceptibility=config.susceptibility, max_iter=config.max_iter,
                                    timeout_s=config.solve_timeout_s)

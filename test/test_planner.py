@@ -89,8 +89,8 @@ def test_per_point_speed_limit_is_respected():
 
 @pytest.fixture(scope="module")
 def winding() -> Road:
-    """2.5 km of the Furka pass west ramp: hairpins, real road."""
-    return load_road(ROUTES / "alps_furka_pass_west.csv").slice(1000.0, 3500.0)
+    """4 km of the Furka pass west ramp: hairpins, real road."""
+    return load_road(ROUTES / "alps_furka_pass_west.csv").slice(1000.0, 5000.0)
 
 
 @pytest.fixture(scope="module")
