@@ -315,7 +315,7 @@ def plan_route(road: Road, config: PlannerConfig, *,
         near_end = v <= 5.0 * config.v_min_mps and length - s <= 2.0 * final_stop_distance_m(
             v, a_max_mps2=config.a_max_mps2, j_max_mps3=config.j_max_mps3) + v * config.step_time_s
         v1, a1 = float(sol.states[1, IX_V]), float(sol.states[1, IX_A])
-        if near_end and a1 <= 1e-6 and _stop_ok(v, a, length - s, config) \
+        if near_end and a1 <= 0.1 and _stop_ok(v, a, length - s, config) \
                 and not _stop_ok(v1, a1, length - s - float(ds[0]), config):
             break
         solve_times.append(sol.solve_time_s)
@@ -334,7 +334,9 @@ def plan_route(road: Road, config: PlannerConfig, *,
         if progress is not None:
             progress(min(s, length), length)
     # final smooth stop over the remaining road (v = a = 0 at the last metre)
-    stop = final_stop(float(x[IX_V]), float(x[IX_A]), max(length - s, 1e-6))
+    # (after the safety net the stop may run past the end rather than break the limits)
+    stop = final_stop(float(x[IX_V]), float(x[IX_A]), max(length - s, final_stop_distance_m(
+        float(x[IX_V]), a_max_mps2=config.a_max_mps2, j_max_mps3=config.j_max_mps3)))
     tail_s = s + stop.s_m[1:]
     rho_tail = road.curvature(np.minimum(tail_s, length))
     arr = np.array(rows)

@@ -26,10 +26,10 @@ from ms_speed_planner.errors import ConfigError
 
 DEFAULT_WEIGHTS: Mapping[str, tuple[float, ...]] = {
     "min_time": (0.0,),
-    "jerk": (1.0, 5.0, 20.0),
-    "acceleration": (0.05, 0.1, 0.2),
-    "ms": (0.5, 1.0, 2.0),
-    "adaptive": (2.0, 4.0, 8.0, 16.0),
+    "jerk": (5.0, 50.0, 500.0),
+    "acceleration": (0.01, 0.03, 0.1),
+    "ms": (0.05, 0.1, 0.3),
+    "adaptive": (10.0, 30.0, 100.0, 300.0),
 }
 """Weights swept per cost (the varied weight is :func:`~ms_speed_planner.cost.weight_parameter`)."""
 
