@@ -189,6 +189,17 @@ class SpeedOptimizer:
         self._n_g = int(nlp["g"].numel())
         self._stage = N_X + 1
         self._g_kind = np.array(kinds)  # 0: dynamics (= 0), 1: acceleration (<= 0)
+        # (stage, column) of each constraint: dynamics of stage k in columns 0..N_X-1, acceleration in N_X
+        rows, cols = [], []
+        for k in range(n):
+            rows += [k] * N_X
+            cols += list(range(N_X))
+            if k > 0:
+                rows.append(k)
+                cols.append(N_X)
+        rows.append(n)
+        cols.append(N_X)
+        self._g_row, self._g_col = np.array(rows), np.array(cols)
         if solver == "ipopt":
             opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                     # tol 1e-5 with a tight constraint tolerance: a third of the iterations of 1e-6
@@ -223,7 +234,7 @@ class SpeedOptimizer:
     def solve(self, *, x0: np.ndarray, ds_m: np.ndarray, curvature_1pm: np.ndarray, v_max_mps: np.ndarray,
               weights: StageWeights, limits: Limits, susceptibility: float = 0.85,
               max_iter: int = 200, timeout_s: float = 1.0,
-              curvature_bound_1pm: np.ndarray | None = None) -> OcpSolution:
+              curvature_bound_1pm: np.ndarray | None = None, warm_shift: float = 1.0) -> OcpSolution:
         """
         Solve one horizon from state ``x0``.
 
@@ -241,6 +252,11 @@ class SpeedOptimizer:
             |rho| [1/m] that the acceleration bound uses at each node (default
             |curvature_1pm|); the planner gives the largest |rho| around the
             node, so that a bend shorter than a step is not missed.
+        warm_shift : float
+            Where this horizon starts in the previous one, in steps: the warm
+            start reads the previous solution at stage k + warm_shift (1 for
+            ideal tracking, which starts at the previous second node; the
+            node's 10 Hz ticks start a fraction of a step later).
         weights : StageWeights
             Stage-cost weights (:func:`ms_speed_planner.cost.stage_weights`).
         limits : Limits
@@ -294,7 +310,7 @@ class SpeedOptimizer:
             raise SolverError(f"curvature_bound_1pm must be {n + 1} finite values, got shape {rho_c.shape}")
         p = np.concatenate([x0, ds_m, rho, rho_c, weights.as_array(), [limits.a_max_mps2, susceptibility]])
 
-        guess = self._initial_guess(x0, vmax, ds_m)
+        guess = self._initial_guess(x0, vmax, warm_shift)
         args = dict(x0=guess["x"], p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         if guess.get("lam_g") is not None:
             args.update(lam_x0=guess["lam_x"], lam_g0=guess["lam_g"])
@@ -337,15 +353,19 @@ class SpeedOptimizer:
                  "fatrop": {"fatrop.max_iter": max_iter}}[plugin]
         self._solver = ca.nlpsol("ocp", plugin, nlp, {**opts, **extra})
 
-    def _initial_guess(self, x0: np.ndarray, vmax: np.ndarray, ds_m: float) -> dict:
+    def _initial_guess(self, x0: np.ndarray, vmax: np.ndarray, shift: float) -> dict:
         n, st = self.horizon_steps, self._stage
         if self._warm is not None:
-            z = np.concatenate([self._warm["x"][st:], self._warm["x"][-st:]])[: self._n_dec].copy()
+            # previous solution (primal and dual) read at stage index k + shift, clamped to the last
+            idx = np.clip(np.arange(n + 1) + shift, 0.0, n)
+            z = _interp_rows(np.concatenate([self._warm["x"], [0.0]]).reshape(n + 1, st), idx)
+            z = z.ravel()[: self._n_dec]
             z[:N_X] = _internal(x0)
-            lam_x = np.concatenate([self._warm["lam_x"][st:], self._warm["lam_x"][-st:]])[: self._n_dec]
-            lg = self._warm["lam_g"]  # [dyn_0, (dyn_k, acc_k) for k = 1..N-1, acc_N]
-            lam_g = np.concatenate([lg[N_X:2 * N_X], lg[2 * N_X + 1:-1], lg[-(N_X + 2):]])
-            return {"x": z, "lam_x": lam_x, "lam_g": lam_g}
+            lam_x = _interp_rows(np.concatenate([self._warm["lam_x"], [0.0]]).reshape(n + 1, st), idx)
+            table = np.zeros((n + 1, N_X + 1))
+            table[self._g_row, self._g_col] = self._warm["lam_g"]
+            lam_g = _interp_rows(table, idx)[self._g_row, self._g_col]
+            return {"x": z, "lam_x": lam_x.ravel()[: self._n_dec], "lam_g": lam_g}
         z = np.zeros((n + 1, st))
         z[:, :N_X] = _internal(x0)
         z[:, IX_V] = np.minimum(x0[IX_V], vmax) ** 2
@@ -397,3 +417,11 @@ def _internal(states: np.ndarray) -> np.ndarray:
     out = np.array(states, dtype=float)
     out[..., IX_V] = out[..., IX_V] ** 2
     return out
+
+
+def _interp_rows(table: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """Rows of ``table`` linearly interpolated at fractional row indices ``idx``."""
+    lo = np.floor(idx).astype(int)
+    hi = np.minimum(lo + 1, table.shape[0] - 1)
+    frac = (idx - lo)[:, None]
+    return (1.0 - frac) * table[lo] + frac * table[hi]

@@ -174,8 +174,11 @@ class HorizonPlanner:
         Solve the horizon from road position ``s0_m`` and state ``x0``; return (ds, rho, solution).
         """
         ds, rho, rho_bound, vmax = self.window(s0_m, float(x0[IX_V]), config)
+        shift = 1.0
+        if self._previous is not None:  # where s0 falls in the previous plan's nodes, in steps
+            shift = float(np.interp(s0_m, self._previous[0], np.arange(self._previous[0].size)))
         sol = self.optimizer.solve(x0=x0, ds_m=ds, curvature_1pm=rho, v_max_mps=vmax,
-                                   curvature_bound_1pm=rho_bound,
+                                   curvature_bound_1pm=rho_bound, warm_shift=shift,
                                    weights=weights_from_config(config), limits=limits_from_config(config),
                                    susceptibility=config.susceptibility, max_iter=config.max_iter,
                                    timeout_s=config.solve_timeout_s)
@@ -305,10 +308,12 @@ def plan_route(road: Road, config: PlannerConfig, *,
     failure_status: dict[str, int] = {}
     limit = max_ticks if max_ticks is not None else int(20 * length / (config.v_min_mps * config.step_time_s)) + 100
     violation = 0.0
+    overrun = False
     while len(rows) < limit:
         v, a = float(x[IX_V]), float(x[IX_A])
         if length - s <= 0.5 * config.v_min_mps * config.step_time_s:
-            break  # safety net: the loop below normally stops earlier
+            overrun = True  # safety net: the test below normally starts the stop earlier
+            break
         ds, rho, sol = planner.solve(s, x, config)
         # the final stop starts at the last tick from which it respects the limits
         # (the Hermite stop ignores curvature: it only takes over the last metres at low speed)
@@ -334,9 +339,11 @@ def plan_route(road: Road, config: PlannerConfig, *,
         if progress is not None:
             progress(min(s, length), length)
     # final smooth stop over the remaining road (v = a = 0 at the last metre)
-    # (after the safety net the stop may run past the end rather than break the limits)
-    stop = final_stop(float(x[IX_V]), float(x[IX_A]), max(length - s, final_stop_distance_m(
-        float(x[IX_V]), a_max_mps2=config.a_max_mps2, j_max_mps3=config.j_max_mps3)))
+    distance = length - s
+    if overrun:  # then the stop may run past the end rather than break the limits
+        distance = max(distance, final_stop_distance_m(float(x[IX_V]), a_max_mps2=config.a_max_mps2,
+                                                       j_max_mps3=config.j_max_mps3))
+    stop = final_stop(float(x[IX_V]), float(x[IX_A]), distance)
     tail_s = s + stop.s_m[1:]
     rho_tail = road.curvature(np.minimum(tail_s, length))
     arr = np.array(rows)
