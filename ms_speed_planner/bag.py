@@ -760,9 +760,15 @@ class DrivenMotion:
     v_mps, a_t_mps2, a_n_mps2 : numpy.ndarray
         Speed, tangential acceleration (dv/dt) and lateral acceleration (v * yaw rate).
     evaluation : ProfileEvaluation
-        UniPG and ISO MSI of (t, a_t, a_n) from :func:`~ms_speed_planner.evaluation.evaluate_profile`.
+        UniPG and ISO MSI of (t, a_t, a_n) from departure to arrival, by
+        :func:`~ms_speed_planner.evaluation.evaluate_profile` (its ``t_s`` are
+        those of the trip; MS states at 0 at departure).  The standstills
+        before and after are left out: they add no motion, and the MSI
+        integrator, a second-order system, would keep rising for a while
+        after the stop (plan_route's profile also ends at the stop).
     departure_s, arrival_s : float
-        First and last instant above :data:`STOP_SPEED_MPS` (arrival: the next sample, when it stops).
+        Last sample at rest before the first motion, and first sample at rest
+        after the last (the last sample if the series ends moving) [s].
     arrived : bool
         The motion ends at rest.
     """
@@ -819,18 +825,19 @@ def driven_motion(odometry: OdometrySeries, *, sickness=None, iso_filter: str = 
     a_n = v * odometry.yaw_rate_rps[keep]
     x, y = odometry.x_m[keep], odometry.y_m[keep]
     s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
-    ev = evaluate_profile(t, a_t, a_n, sickness=sickness, iso_filter=iso_filter, source=source)
     moving = np.flatnonzero(np.abs(v) > STOP_SPEED_MPS)
     if moving.size:
-        k0, k1 = int(moving[0]), int(moving[-1])
-        arrived = k1 + 1 < t.size
-        departure = float(t[max(k0 - 1, 0)])
-        arrival = float(t[min(k1 + 1, t.size - 1)])
+        k0, k1 = max(int(moving[0]) - 1, 0), min(int(moving[-1]) + 1, t.size - 1)
+        arrived = int(moving[-1]) + 1 < t.size
     else:
-        departure = arrival = float(t[0])
-        arrived = True
+        k0, k1, arrived = 0, t.size - 1, True
+    if k1 - k0 < 1:
+        k0, k1 = 0, t.size - 1
+    # the trip only: standstills before and after add nothing (and the MSI integrator would keep rising)
+    w = slice(k0, k1 + 1)
+    ev = evaluate_profile(t[w], a_t[w], a_n[w], sickness=sickness, iso_filter=iso_filter, source=source)
     return DrivenMotion(t_s=t, s_m=s, v_mps=v, a_t_mps2=a_t, a_n_mps2=a_n, evaluation=ev,
-                        departure_s=departure, arrival_s=arrival, arrived=arrived)
+                        departure_s=float(t[k0]), arrival_s=float(t[k1]), arrived=arrived)
 
 
 def read_diagnostics(path: str | os.PathLike, *, name: str = "speed_planner: planner",

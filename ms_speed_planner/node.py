@@ -58,7 +58,7 @@ from ms_speed_planner import sickness
 from ms_speed_planner.config import PlannerConfig, parameter_specs
 from ms_speed_planner.errors import ConfigError, MsSpeedPlannerError, RoadError
 from ms_speed_planner.ocp import IX_A, IX_V, N_X, OcpSolution
-from ms_speed_planner.planner import HorizonPlanner, sickness_params
+from ms_speed_planner.planner import HorizonPlanner, final_stop_due, sickness_params
 from ms_speed_planner.road import Road
 from ms_speed_planner.vehicle import final_stop, final_stop_distance_m, final_stop_feasible
 
@@ -94,52 +94,6 @@ class _OdomSample:
     v_mps: float          # |twist.linear.x|
     yaw_rate_radps: float  # twist.angular.z
     frame_id: str
-
-
-class _PassengerEstimator:
-    """
-    UniPG state of a passenger, integrated from measured motion.
-
-    Longitudinal acceleration: the speed change between consecutive
-    odometry messages divided by their stamp difference.  Lateral
-    acceleration: v * yaw rate, or v^2 * path curvature when the yaw rate is
-    zero (not measured).  :func:`ms_speed_planner.sickness.simulate` (exact,
-    first-order hold) continues the state over each interval; the state is
-    never reset (a new path keeps the passenger's MSI).
-    """
-
-    def __init__(self) -> None:
-        self.state = np.zeros(sickness.N_STATES)
-        self.a_long_mps2 = 0.0
-        self.a_lat_mps2 = 0.0
-        self._t_s: float | None = None
-        self._v_mps = 0.0
-
-    @property
-    def msi_pct(self) -> float:
-        """Current MSI estimate [%]."""
-        return float(self.state[sickness.MSI_INDEX])
-
-    def update(self, t_s: list[float], v_mps: list[float], a_lat_mps2: list[float],
-               params: sickness.SicknessParams) -> None:
-        """Integrate over new samples (time [s], speed [m/s], lateral acceleration [m/s^2])."""
-        times, a_long, a_lat = [], [], []
-        if self._t_s is not None:
-            times, a_long, a_lat = [self._t_s], [self.a_long_mps2], [self.a_lat_mps2]
-        for t, v, an in zip(t_s, v_mps, a_lat_mps2):
-            if self._t_s is not None and t <= self._t_s:
-                if t < self._t_s - 1.0:  # clock went back (bag loop, simulator reset): new baseline
-                    self._t_s, self._v_mps, times, a_long, a_lat = t, v, [t], [0.0], [an]
-                    self.a_long_mps2, self.a_lat_mps2 = 0.0, an
-                continue
-            al = 0.0 if self._t_s is None else (v - self._v_mps) / (t - self._t_s)
-            times.append(t)
-            a_long.append(al)
-            a_lat.append(an)
-            self._t_s, self._v_mps, self.a_long_mps2, self.a_lat_mps2 = t, v, al, an
-        if len(times) >= 2:
-            series = sickness.simulate(times, a_long, a_lat, params=params, initial_state=self.state)
-            self.state = np.asarray(series.final_state[: sickness.N_STATES], dtype=float)
 
 
 @dataclasses.dataclass
@@ -235,7 +189,7 @@ class SpeedPlannerNode(Node):
         self._path_points = 0
         self._s_m: float | None = None
         self._lateral_m = float("nan")
-        self._estimator = _PassengerEstimator()
+        self._estimator = sickness.PassengerEstimator()
         self._plan: OcpSolution | None = None
         self._plan_ns = 0
         self._cmd_v_mps: float | None = None
@@ -546,17 +500,6 @@ class SpeedPlannerNode(Node):
                                f"{v_mps:.2f} m/s, {a_mps2:.2f} m/s^2 over {distance_m:.2f} m")
         self._follow_stop(cfg, now, report)
 
-    def _stop_ok(self, cfg: PlannerConfig, v_mps: float, a_mps2: float, distance_m: float) -> bool:
-        """Whether the final stop from (v, a) over the rest of the road keeps every limit, curves included."""
-        if distance_m <= 0.0 or not final_stop_feasible(v_mps, a_mps2, distance_m, a_max_mps2=cfg.a_max_mps2,
-                                                        j_max_mps3=cfg.j_max_mps3):
-            return False
-        # final_stop_feasible checks the tangential limits only: the stop must also keep
-        # sqrt(a_t^2 + (v^2 rho)^2) <= a_max where the rest of the road curves
-        stop = final_stop(v_mps, a_mps2, distance_m, dt_s=0.05)
-        rho = self._road.curvature(self._road.length_m - distance_m + stop.s_m)
-        return bool(np.max(np.hypot(stop.a_mps2, stop.v_mps ** 2 * rho)) <= cfg.a_max_mps2)
-
     def _plan_and_command(self, cfg: PlannerConfig, now: int, odom: _OdomSample, report: _TickReport) -> None:
         """Solve the NMPC from the measured state, then publish its command or begin the final stop."""
         if self._follow_stop(cfg, now, report):
@@ -585,16 +528,10 @@ class SpeedPlannerNode(Node):
         v_cmd = float(np.interp(t1, sol.t_s, sol.v_mps))
         a_cmd = float(np.interp(t1, sol.t_s, sol.a_t_mps2))
         # the final stop begins at the last tick from which it respects the limits (as plan_route)
-        near_end = remaining <= 3.0 * final_stop_distance_m(
-            v_meas, a_max_mps2=cfg.a_max_mps2, j_max_mps3=cfg.j_max_mps3) + v_meas * self._period_s
-        if near_end:
-            ds1 = float(np.interp(t1, sol.t_s, sol.s_m))
-            ok_now = self._stop_ok(cfg, v_meas, a0, remaining)
-            if (ok_now and not self._stop_ok(cfg, v_cmd, a_cmd, remaining - ds1)) or (
-                    not ok_now and remaining < final_stop_distance_m(v_meas, a_max_mps2=cfg.a_max_mps2,
-                                                                     j_max_mps3=cfg.j_max_mps3)):
-                self._begin_stop(cfg, now, v_meas, a0, remaining, report)
-                return
+        if final_stop_due(self._road, self._s_m, v_meas, a0, v_next_mps=v_cmd, a_next_mps2=a_cmd,
+                          step_m=float(np.interp(t1, sol.t_s, sol.s_m)), config=cfg):
+            self._begin_stop(cfg, now, v_meas, a0, remaining, report)
+            return
         self._plan, self._plan_ns = sol, now
         if v_meas < cfg.v_min_mps:
             # below v_min the space-domain model cannot plan (it starts at v_min): ramp up to it

@@ -90,8 +90,9 @@ def plot_msi_curves(curves: Sequence[tuple[str, np.ndarray, np.ndarray]], path: 
 
 
 def plot_replay(path: str | os.PathLike, *, driven_t_s, driven_s_m, driven_v_mps, driven_msi_pct,
-                target_t_s=(), target_v_mps=(), recorded_t_s=None, recorded_s_m=None, recorded_v_mps=None,
-                recorded_msi_pct=None, driven_label: str = "driven", title: str = "") -> None:
+                driven_msi_t_s=None, target_t_s=(), target_v_mps=(), recorded_t_s=None, recorded_s_m=None,
+                recorded_v_mps=None, recorded_msi_pct=None, recorded_msi_t_s=None, driven_label: str = "driven",
+                title: str = "") -> None:
     """
     Plot a bag replay: recorded and planned speed along the road, and MSI over time.
 
@@ -99,13 +100,16 @@ def plot_replay(path: str | os.PathLike, *, driven_t_s, driven_s_m, driven_v_mps
     ----------
     path : path-like
         PNG file to write.
-    driven_t_s, driven_s_m, driven_v_mps, driven_msi_pct : array_like
-        The motion the node saw (time [s], distance [m], speed [m/s], UniPG MSI [%]).
+    driven_t_s, driven_s_m, driven_v_mps : array_like
+        The motion the node saw (time [s], distance [m], speed [m/s]).
+    driven_msi_pct, driven_msi_t_s : array_like
+        Its UniPG MSI [%] and the times of those values [s] (default ``driven_t_s``).
     target_t_s, target_v_mps : array_like
         The node's commanded speed [m/s] and when it was published [s]; drawn
         at the distance driven by then.
-    recorded_t_s, recorded_s_m, recorded_v_mps, recorded_msi_pct : array_like, optional
-        The recorded drive, when it differs from the driven motion (closed loop).
+    recorded_t_s, recorded_s_m, recorded_v_mps, recorded_msi_pct, recorded_msi_t_s : array_like, optional
+        The recorded drive, when it differs from the driven motion (closed loop); the MSI times
+        default to ``recorded_t_s``.
     driven_label : str
         Legend of the driven motion.
     title : str
@@ -136,8 +140,10 @@ def plot_replay(path: str | os.PathLike, *, driven_t_s, driven_s_m, driven_v_mps
     ax.legend(loc="lower right")
     ax = axes[1]
     if has_recorded and recorded_msi_pct is not None:
-        ax.plot(np.asarray(recorded_t_s) / 60.0, recorded_msi_pct, color="0.45", lw=1.0, label="recorded")
-    ax.plot(t_d / 60.0, driven_msi_pct, color="tab:blue", lw=1.2, label=driven_label)
+        t_rm = np.asarray(recorded_t_s if recorded_msi_t_s is None else recorded_msi_t_s, dtype=float)
+        ax.plot(t_rm / 60.0, recorded_msi_pct, color="0.45", lw=1.0, label="recorded")
+    t_dm = t_d if driven_msi_t_s is None else np.asarray(driven_msi_t_s, dtype=float)
+    ax.plot(t_dm / 60.0, driven_msi_pct, color="tab:blue", lw=1.2, label=driven_label)
     ax.set_xlabel("time [min]")
     ax.set_ylabel("MSI (UniPG) [%]")
     ax.grid(alpha=0.3)

@@ -76,6 +76,8 @@ REQUIRED_OUTPUTS = ("/speed_planner/target_speed", "/speed_planner/target_accele
                     "/speed_planner/planned_profile", "/speed_planner/planned_path", "/diagnostics")
 """Node outputs the harness waits for before it starts the clock."""
 IGNORED_OUTPUTS = ("/rosout", "/parameter_events")
+SETTLE_MAX_S = 0.04
+"""Longest wait for the node to take an odometry message before the clock moves on [s]."""
 SUMMARY_FILE = "summary.json"
 PLOT_FILE = "replay.png"
 LOG_FILE = "node.log"
@@ -692,8 +694,8 @@ class _Harness:
 
         The node reports where it projected the vehicle (``s_m``); a tick that
         used the previous odometry shows the position of that one.  Each such
-        tick doubles the settling time (at most 0.1 s); good ticks let it
-        decay back to ``settle_s``.
+        tick doubles the settling time (at most :data:`SETTLE_MAX_S`); good
+        ticks let it decay back to ``settle_s``.
         """
         if n_poses is not None and values.get("path_points") != str(n_poses):
             self.late_path_ticks += 1
@@ -709,9 +711,9 @@ class _Harness:
             return
         if abs(s_node - now) > tol:
             self.late_odometry_ticks += 1
-            self.settle_now = min(2.0 * self.settle_now, 0.1)
+            self.settle_now = min(2.0 * self.settle_now, SETTLE_MAX_S)
         else:
-            self.settle_now = max(self.settle_s, 0.95 * self.settle_now)
+            self.settle_now = max(self.settle_s, 0.9 * self.settle_now)
         self.settle_max = max(self.settle_max, self.settle_now)
 
     def finish(self) -> dict:
@@ -833,7 +835,7 @@ def replay(*, bag: str | os.PathLike, out: str | os.PathLike, closed_loop: bool 
         Wall-time limits for the node to come up and to answer one tick [s].
     settle_s : float
         Wall time given to the node to take each odometry message before the clock moves on; doubled
-        (up to 0.1 s) after a tick that used an older one, then decaying back [s].
+        (up to :data:`SETTLE_MAX_S`) after a tick that used an older one, then decaying back [s].
     node_executable : str, optional
         Node executable (default: ``speed_planner_node`` next to this Python).
     progress : callable, optional
@@ -966,11 +968,13 @@ def _summarise(bag_dir: Path, *, bag_path: Path, config: PlannerConfig, override
             d, r = analysis.driven, analysis.recorded
             rec = {} if not closed_loop else dict(
                 recorded_t_s=r.t_s + analysis.recorded_t_offset_s, recorded_s_m=r.s_m, recorded_v_mps=r.v_mps,
-                recorded_msi_pct=r.evaluation.msi_pct)
+                recorded_msi_pct=r.evaluation.msi_pct,
+                recorded_msi_t_s=r.evaluation.t_s + analysis.recorded_t_offset_s)
             title = (f"{bag_path.name}: {summary['mode'].replace('_', ' ')}, cost {config.cost}, "
                      f"travel {d.travel_time_s:.0f} s, max MSI {d.evaluation.msi_max_pct:.2f} %")
             plot_replay(bag_dir / PLOT_FILE, driven_t_s=d.t_s, driven_s_m=d.s_m, driven_v_mps=d.v_mps,
-                        driven_msi_pct=d.evaluation.msi_pct, target_t_s=analysis.target_t_s,
+                        driven_msi_pct=d.evaluation.msi_pct, driven_msi_t_s=d.evaluation.t_s,
+                        target_t_s=analysis.target_t_s,
                         target_v_mps=analysis.target_v_mps,
                         driven_label="planned (closed loop)" if closed_loop else "recorded", title=title, **rec)
             plot = True

@@ -342,3 +342,49 @@ def casadi_space_dynamics(params: SicknessParams = SicknessParams()):
     dx, h = time_derivative(x, a_long, a_lat, p, params)
     return ca.Function("unipg_s", [x, a_long, a_lat, v, p], [ca.vertcat(*dx) / v, h],
                        ["x", "a_long", "a_lat", "v", "P"], ["dxds", "h"])
+
+
+class PassengerEstimator:
+    """
+    UniPG state of a passenger, integrated from measured motion.
+
+    Longitudinal acceleration: the speed change between consecutive
+    odometry messages divided by their stamp difference.  Lateral
+    acceleration: v * yaw rate, or v^2 * path curvature when the yaw rate is
+    zero (not measured).  :func:`ms_speed_planner.sickness.simulate` (exact,
+    first-order hold) continues the state over each interval; the state is
+    never reset (a new path keeps the passenger's MSI).
+    """
+
+    def __init__(self) -> None:
+        self.state = np.zeros(N_STATES)
+        self.a_long_mps2 = 0.0
+        self.a_lat_mps2 = 0.0
+        self._t_s: float | None = None
+        self._v_mps = 0.0
+
+    @property
+    def msi_pct(self) -> float:
+        """Current MSI estimate [%]."""
+        return float(self.state[MSI_INDEX])
+
+    def update(self, t_s: list[float], v_mps: list[float], a_lat_mps2: list[float],
+               params: SicknessParams) -> None:
+        """Integrate over new samples (time [s], speed [m/s], lateral acceleration [m/s^2])."""
+        times, a_long, a_lat = [], [], []
+        if self._t_s is not None:
+            times, a_long, a_lat = [self._t_s], [self.a_long_mps2], [self.a_lat_mps2]
+        for t, v, an in zip(t_s, v_mps, a_lat_mps2):
+            if self._t_s is not None and t <= self._t_s:
+                if t < self._t_s - 1.0:  # clock went back (bag loop, simulator reset): new baseline
+                    self._t_s, self._v_mps, times, a_long, a_lat = t, v, [t], [0.0], [an]
+                    self.a_long_mps2, self.a_lat_mps2 = 0.0, an
+                continue
+            al = 0.0 if self._t_s is None else (v - self._v_mps) / (t - self._t_s)
+            times.append(t)
+            a_long.append(al)
+            a_lat.append(an)
+            self._t_s, self._v_mps, self.a_long_mps2, self.a_lat_mps2 = t, v, al, an
+        if len(times) >= 2:
+            series = simulate(times, a_long, a_lat, params=params, initial_state=self.state)
+            self.state = np.asarray(series.final_state[: N_STATES], dtype=float)
