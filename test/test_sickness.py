@@ -128,3 +128,17 @@ def test_bad_inputs_are_named():
         sickness.simulate(t, t, t, initial_state=np.zeros(3))
     with pytest.raises(ConfigError, match="mu_s"):
         sickness.SicknessParams(mu_s=-1.0)
+
+
+def test_passenger_estimator_matches_the_simulator_on_odometry_samples():
+    # odometry at 20 Hz: speed oscillating, lateral acceleration given; fed in chunks as the node does
+    t = np.arange(0.0, 300.0, 0.05)
+    v = 20.0 + 3.0 * np.sin(2.0 * np.pi * 0.15 * t)
+    a_lat = 1.5 * np.sin(2.0 * np.pi * 0.1 * t)
+    est = sickness.PassengerEstimator()
+    for start in range(0, t.size, 7):
+        est.update(list(t[start:start + 7]), list(v[start:start + 7]), list(a_lat[start:start + 7]), P)
+    a_long = np.concatenate([[0.0], np.diff(v) / np.diff(t)])  # backward differences, as the estimator
+    ref = sickness.simulate(t, a_long, a_lat)
+    assert est.msi_pct == pytest.approx(ref.msi_pct[-1], rel=1e-9)
+    assert est.msi_pct > 1.0
