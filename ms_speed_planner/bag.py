@@ -972,6 +972,9 @@ class ReplayAnalysis:
             "solve_ms": ({"median": float(np.median(solves)), "p95": float(np.percentile(solves, 95)),
                           "max": float(np.max(solves))} if solves else None),
             "msi_max_pct": float(self.node_msi_pct.max()) if self.node_msi_pct.size else math.nan,
+            # the node's own estimate of the driven motion at arrival (compare with msi_final_pct)
+            "msi_at_arrival_pct": (float(np.interp(self.driven.arrival_s, self.node_msi_t_s, self.node_msi_pct))
+                                   if self.node_msi_pct.size else math.nan),
             "errors": sorted({m for _, level, m, _ in self.diagnostics if level >= 2}),
         }
         out["message_counts"] = dict(self.message_counts)

@@ -85,7 +85,7 @@ class PlannerConfig:
     solve_timeout_s: float = _p(0.5, "Wall-time limit of one solve [s]; past it the fallback is used.",
                                 lo=0.001, hi=60.0)
     # --- road ---
-    road_smoothing_m: float = _p(2.0, "RMS tolerance of the road smoothing spline per waypoint [m].",
+    road_smoothing_m: float = _p(2.0, "Largest distance the smoothing may move the road off its waypoints [m].",
                                  lo=0.0, hi=100.0, read_only=True)
     road_max_gap_m: float = _p(10000.0, "Largest distance between consecutive waypoints [m]; "
                                "a larger jump is an error.", lo=1.0, hi=1.0e6, read_only=True)

@@ -17,6 +17,18 @@ COST_COLOURS = {"min_time": "black", "jerk": "tab:orange", "acceleration": "tab:
                 "adaptive": "tab:red"}
 
 
+def _finish(fig, ax, path, *, xlabel: str, ylabel: str, title: str) -> None:
+    """Label, grid, legend, save and close a one-axes figure."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def plot_plan(result, path: str | os.PathLike, *, title: str = "") -> None:
     """
     Plot speed, accelerations and MSI along the road of a :class:`~ms_speed_planner.planner.PlanResult`.
@@ -60,14 +72,7 @@ def plot_pareto(rows: Sequence[dict], path: str | os.PathLike, *, key: str = "ms
             if r["weight"] != "":
                 ax.annotate(f"{float(r['weight']):g}", (x, y), textcoords="offset points", xytext=(4, 4),
                             fontsize=7, color=colour)
-    ax.set_xlabel("travel time [min]")
-    ax.set_ylabel(label)
-    ax.grid(alpha=0.3)
-    ax.legend()
-    ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _finish(fig, ax, path, xlabel="travel time [min]", ylabel=label, title=title)
 
 
 def plot_msi_curves(curves: Sequence[tuple[str, np.ndarray, np.ndarray]], path: str | os.PathLike, *,
@@ -79,14 +84,7 @@ def plot_msi_curves(curves: Sequence[tuple[str, np.ndarray, np.ndarray]], path: 
     for label, t, msi in curves:
         cost = label.split(" ")[0]
         ax.plot(np.asarray(t) / 60.0, msi, label=label, color=COST_COLOURS.get(cost))
-    ax.set_xlabel("time [min]")
-    ax.set_ylabel(ylabel)
-    ax.grid(alpha=0.3)
-    ax.legend()
-    ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _finish(fig, ax, path, xlabel="time [min]", ylabel=ylabel, title=title)
 
 
 def plot_replay(path: str | os.PathLike, *, driven_t_s, driven_s_m, driven_v_mps, driven_msi_pct,
