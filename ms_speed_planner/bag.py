@@ -905,6 +905,13 @@ class ReplayAnalysis:
         :func:`read_diagnostics` of the node's status.
     message_counts : dict
         Messages per topic in the output bag.
+    recorded_t_offset_s : float
+        Time of the recorded drive's first odometry on the same time axis [s].
+    preview_s : float
+        How far ahead the planner's advice is read from each planned profile [s].
+    preview_t_s, preview_s_m, preview_v_mps : numpy.ndarray
+        For each planned profile: the time ``preview_s`` after its tick, and
+        where (arc length along the path) and how fast the plan meant to be then.
     """
 
     closed_loop: bool
@@ -918,6 +925,10 @@ class ReplayAnalysis:
     node_msi_pct: np.ndarray
     diagnostics: list
     message_counts: dict
+    preview_s: float = 5.0
+    preview_t_s: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    preview_s_m: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    preview_v_mps: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
 
     def summary(self, *, tick_period_s: float) -> dict:
         """
@@ -956,8 +967,16 @@ class ReplayAnalysis:
             comp.update({"target_minus_driven_mean_mps": float(diff.mean()),
                          "target_minus_driven_rms_mps": float(np.sqrt(np.mean(diff ** 2))),
                          "target_minus_driven_max_abs_mps": float(np.abs(diff).max())})
-            if not self.closed_loop:
-                comp["planner_faster_fraction"] = float(np.mean(diff > 0.0))
+        if self.preview_t_s.size:
+            # what the plan meant to do preview_s ahead against what was driven then, at the same place
+            ok = self.preview_t_s <= self.driven.t_s[-1]
+            v_there = np.interp(self.preview_s_m[ok], self.driven.s_m, self.driven.v_mps)
+            diff = self.preview_v_mps[ok] - v_there
+            if diff.size:
+                comp.update({"preview_s": self.preview_s,
+                             "planned_ahead_minus_driven_mean_mps": float(diff.mean()),
+                             "planned_ahead_minus_driven_rms_mps": float(np.sqrt(np.mean(diff ** 2))),
+                             "planned_ahead_faster_fraction": float(np.mean(diff > 0.0))})
         out["comparison"] = comp
         ticks = [v for _, _, _, v in self.diagnostics if "mode" in v]
         modes: dict[str, int] = {}
@@ -1029,11 +1048,23 @@ def analyse_replay(out_bag: str | os.PathLike, *, closed_loop: bool, odom_topic:
         return (t - t0).astype(float) / _NS, v
 
     tt, tv = series(TARGET_SPEED_TOPIC)
+    preview = 5.0
+    rows = []
+    if PROFILE_TOPIC in info.topics:
+        from ms_speed_msgs_py import PLANNED_PROFILE
+
+        for t, msg in read_messages(source, topic=PROFILE_TOPIC, msgtype=PLANNED_PROFILE):
+            pt = np.asarray(msg.t_s, dtype=float)
+            if pt.size >= 2 and pt[-1] >= preview:
+                rows.append(((t - t0) / _NS + preview, float(np.interp(preview, pt, msg.s_m)),
+                             float(np.interp(preview, pt, msg.v_mps))))
+    prev = np.array(rows, dtype=float).reshape(-1, 3)
     mt, mv = series(MSI_TOPIC)
     return ReplayAnalysis(closed_loop=closed_loop, driven=driven, recorded=recorded,
                           recorded_t_offset_s=float(int(recorded_odom.t_ns[0]) - t0) / _NS, t0_ns=t0,
                           target_t_s=tt, target_v_mps=tv, node_msi_t_s=mt, node_msi_pct=mv,
-                          diagnostics=read_diagnostics(source), message_counts=counts)
+                          diagnostics=read_diagnostics(source), message_counts=counts, preview_s=preview,
+                          preview_t_s=prev[:, 0], preview_s_m=prev[:, 1], preview_v_mps=prev[:, 2])
 
 
 DEFAULT_START_TIME_S = 1_735_689_600.0

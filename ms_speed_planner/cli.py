@@ -15,6 +15,12 @@ plan
     Whole-road speed plan with one cost (profile.csv, summary.json, profile.png).
 sweep
     The five costs over a range of weights, with the paper's table and plots.
+make-bag
+    A recorded drive (Path + 20 Hz Odometry of a human-like driver) from a road file.
+replay
+    A recorded drive through the speed_planner node (open or closed loop); results to an MCAP bag.
+demo
+    The bundled Furka-pass drive in closed loop through the node (``make demo``).
 """
 
 from __future__ import annotations
@@ -407,9 +413,10 @@ def _print_replay(result) -> None:
     if "travel_time_recorded_s" in c:
         print(f"recorded drive: travel {c['travel_time_recorded_s']:.1f} s, max MSI {c['msi_max_recorded_pct']:.3f} %, "
               f"max ISO MSI {c['msi_iso_max_recorded_pct']:.3f} %")
-    elif "target_minus_driven_mean_mps" in c:
-        print(f"planner's target speed minus recorded speed: mean {c['target_minus_driven_mean_mps']:+.2f} m/s, "
-              f"RMS {c['target_minus_driven_rms_mps']:.2f} m/s")
+    elif "planned_ahead_minus_driven_mean_mps" in c:
+        print(f"planner's advice (its speed {c['preview_s']:g} s ahead) minus the recorded speed there: mean "
+              f"{c['planned_ahead_minus_driven_mean_mps']:+.2f} m/s, RMS {c['planned_ahead_minus_driven_rms_mps']:.2f} "
+              f"m/s, faster {100 * c['planned_ahead_faster_fraction']:.0f} % of the time")
     n = s.get("node", {})
     r = s.get("replay", {})
     if n:

@@ -88,8 +88,9 @@ def plot_msi_curves(curves: Sequence[tuple[str, np.ndarray, np.ndarray]], path: 
 
 
 def plot_replay(path: str | os.PathLike, *, driven_t_s, driven_s_m, driven_v_mps, driven_msi_pct,
-                driven_msi_t_s=None, target_t_s=(), target_v_mps=(), recorded_t_s=None, recorded_s_m=None,
-                recorded_v_mps=None, recorded_msi_pct=None, recorded_msi_t_s=None, driven_label: str = "driven",
+                driven_msi_t_s=None, target_t_s=(), target_v_mps=(), preview_s_m=(), preview_v_mps=(),
+                preview_s: float = 5.0, recorded_t_s=None, recorded_s_m=None, recorded_v_mps=None,
+                recorded_msi_pct=None, recorded_msi_t_s=None, driven_label: str = "driven",
                 title: str = "") -> None:
     """
     Plot a bag replay: recorded and planned speed along the road, and MSI over time.
@@ -105,6 +106,10 @@ def plot_replay(path: str | os.PathLike, *, driven_t_s, driven_s_m, driven_v_mps
     target_t_s, target_v_mps : array_like
         The node's commanded speed [m/s] and when it was published [s]; drawn
         at the distance driven by then.
+    preview_s_m, preview_v_mps : array_like
+        Where and how fast each plan meant to be ``preview_s`` seconds after its tick [m, m/s].
+    preview_s : float
+        That look-ahead [s] (legend).
     recorded_t_s, recorded_s_m, recorded_v_mps, recorded_msi_pct, recorded_msi_t_s : array_like, optional
         The recorded drive, when it differs from the driven motion (closed loop); the MSI times
         default to ``recorded_t_s``.
@@ -131,7 +136,10 @@ def plot_replay(path: str | os.PathLike, *, driven_t_s, driven_s_m, driven_v_mps
     t_c = np.asarray(target_t_s, dtype=float)
     if t_c.size:
         ax.plot(np.interp(t_c, t_d, s_d) / 1e3, np.asarray(target_v_mps) * 3.6, color="tab:red", lw=0.8,
-                ls="--", label="planner target speed")
+                ls="--", label="planner target speed (next tick)")
+    if len(preview_s_m):
+        ax.plot(np.asarray(preview_s_m) / 1e3, np.asarray(preview_v_mps) * 3.6, color="tab:orange", lw=0.9,
+                label=f"planned {preview_s:g} s ahead")
     ax.set_xlabel("distance [km]")
     ax.set_ylabel("speed [km/h]")
     ax.grid(alpha=0.3)

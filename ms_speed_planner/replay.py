@@ -899,7 +899,12 @@ def replay(*, bag: str | os.PathLike, out: str | os.PathLike, closed_loop: bool 
             harness.run(inputs)
         except KeyboardInterrupt:
             interrupted = True
-        figures = harness.finish() if harness.node is not None else {}
+        try:
+            figures = harness.finish() if harness.node is not None else {}
+        except Exception:  # noqa: BLE001 - only after an interrupt can the harness be half started
+            if not interrupted:
+                raise
+            figures = {}
         harness.stop()
         writer.close()
         gaps = message_gaps(figures) if figures and not interrupted else []
@@ -974,7 +979,8 @@ def _summarise(bag_dir: Path, *, bag_path: Path, config: PlannerConfig, override
                      f"travel {d.travel_time_s:.0f} s, max MSI {d.evaluation.msi_max_pct:.2f} %")
             plot_replay(bag_dir / PLOT_FILE, driven_t_s=d.t_s, driven_s_m=d.s_m, driven_v_mps=d.v_mps,
                         driven_msi_pct=d.evaluation.msi_pct, driven_msi_t_s=d.evaluation.t_s,
-                        target_t_s=analysis.target_t_s,
+                        preview_s_m=analysis.preview_s_m, preview_v_mps=analysis.preview_v_mps,
+                        preview_s=analysis.preview_s, target_t_s=analysis.target_t_s,
                         target_v_mps=analysis.target_v_mps,
                         driven_label="planned (closed loop)" if closed_loop else "recorded", title=title, **rec)
             plot = True
