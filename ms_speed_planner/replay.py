@@ -76,8 +76,10 @@ REQUIRED_OUTPUTS = ("/speed_planner/target_speed", "/speed_planner/target_accele
                     "/speed_planner/planned_profile", "/speed_planner/planned_path", "/diagnostics")
 """Node outputs the harness waits for before it starts the clock."""
 IGNORED_OUTPUTS = ("/rosout", "/parameter_events")
-SETTLE_MAX_S = 0.04
-"""Longest wait for the node to take an odometry message before the clock moves on [s]."""
+SETTLE_MAX_S = 0.02
+"""Longest minimum wait for the node to take an odometry message before the clock moves on [s]."""
+IDLE_TIMEOUT_S = 0.1
+"""Longest wait, after the minimum, for the node to be idle after an odometry message [s]."""
 SUMMARY_FILE = "summary.json"
 PLOT_FILE = "replay.png"
 LOG_FILE = "node.log"
@@ -224,6 +226,7 @@ class _Harness:
         self.late_path_ticks = 0
         self.settle_now = settle_s
         self.settle_max = settle_s
+        self.idle_timeouts = 0
         self._odom_pending = False
         self._odom_s: tuple[float, float | None] | None = None
         self.road = None
@@ -624,9 +627,9 @@ class _Harness:
             if path_settle is not None:
                 self._settle_path(path_settle)
             if self._odom_pending:
-                # the node's executor takes its odometry a few ms after it arrives: wait before the clock
-                # moves (the node is idle then, and our subscriptions queue whatever comes)
-                time.sleep(self.settle_now)
+                # the node's executor takes its odometry a few ms after it arrives: wait until the node is
+                # idle again before the clock moves (our subscriptions queue whatever comes meanwhile)
+                self._wait_node_idle()
                 self._odom_pending = False
             self._pace(t)
             if t < next_tick:
@@ -658,6 +661,46 @@ class _Harness:
             for m in inputs[i:]:      # the rest of the recorded drive, for comparison
                 if m.topic == self.odom_topic:
                     self.writer.write(self.recorded_topic, m.t_ns, m.data)
+
+    def _running_threads(self) -> int | None:
+        """Return how many of the node's threads are running or runnable now (None without /proc)."""
+        task_dir = f"/proc/{self.proc.pid}/task"
+        try:
+            tasks = os.listdir(task_dir)
+        except OSError:
+            return None
+        running = 0
+        for task in tasks:
+            try:
+                with open(f"{task_dir}/{task}/stat", "rb") as fh:
+                    stat = fh.read()
+            except OSError:
+                continue
+            if stat[stat.rindex(b")") + 2:stat.rindex(b")") + 3] == b"R":
+                running += 1
+        return running
+
+    def _wait_node_idle(self) -> None:
+        """
+        Wait until the node has taken the odometry just published.
+
+        At least ``settle_now``; then until none of the node's threads is
+        running or runnable in two polls in a row (Linux /proc), so that a
+        node slowed down by other load is waited for, at most
+        :data:`IDLE_TIMEOUT_S` (counted in ``idle_timeouts``).
+        """
+        time.sleep(self.settle_now)
+        deadline = time.monotonic() + IDLE_TIMEOUT_S
+        calm = 0
+        while time.monotonic() < deadline:
+            running = self._running_threads()
+            if running is None:
+                return
+            calm = calm + 1 if running == 0 else 0
+            if calm >= 2:
+                return
+            time.sleep(0.0003)
+        self.idle_timeouts += 1
 
     def _audit_baseline(self) -> None:
         """
@@ -742,6 +785,7 @@ class _Harness:
                 "ticks": self.ticks_stepped, "tick_answers": sum(1 for a in self.answers if "mode" in a[1]),
                 "unexpected_ticks": len(self.unexpected_ticks), "late_odometry_ticks": self.late_odometry_ticks,
                 "late_path_ticks": self.late_path_ticks, "settle_s": {"min": self.settle_s, "max": self.settle_max},
+                "idle_timeouts": self.idle_timeouts,
                 "received": dict(self.counts), "received_by_second_subscriber": audit,
                 "second_subscriber_missed_before_start": baseline,
                 "lost_events": {k: v for k, v in self.lost.items() if v}}
@@ -799,7 +843,7 @@ def replay(*, bag: str | os.PathLike, out: str | os.PathLike, closed_loop: bool 
            path_topic: str = bags.DEFAULT_PATH_TOPIC, odom_topic: str = bags.DEFAULT_ODOM_TOPIC,
            tracking_time_constant_s: float = 0.0, odom_rate_hz: float = 20.0, end_hold_s: float = 2.0,
            max_duration_s: float | None = None, startup_timeout_s: float = 120.0,
-           tick_timeout_s: float = 60.0, settle_s: float = 0.005, node_executable: str | None = None,
+           tick_timeout_s: float = 60.0, settle_s: float = 0.001, node_executable: str | None = None,
            progress: Callable[[float, float], None] | None = None) -> ReplayResult:
     """
     Replay a recorded drive through the speed_planner node and record the results.
@@ -834,8 +878,9 @@ def replay(*, bag: str | os.PathLike, out: str | os.PathLike, closed_loop: bool 
     startup_timeout_s, tick_timeout_s : float
         Wall-time limits for the node to come up and to answer one tick [s].
     settle_s : float
-        Wall time given to the node to take each odometry message before the clock moves on; doubled
-        (up to :data:`SETTLE_MAX_S`) after a tick that used an older one, then decaying back [s].
+        Least wall time given to the node to take each odometry message before the clock moves on
+        (then until the node is idle); doubled (up to :data:`SETTLE_MAX_S`) after a tick that used an
+        older one, then decaying back [s].
     node_executable : str, optional
         Node executable (default: ``speed_planner_node`` next to this Python).
     progress : callable, optional

@@ -84,7 +84,9 @@ def test_simulator_and_casadi_dynamics_agree_on_60_min_random_profile():
     xs = np.array(roll(np.zeros(6), u[:, :-1], u[:, 1:]))
     msi_casadi = np.concatenate([[0.0], xs[4]])
     assert ref.msi_pct.max() > 10.0  # a profile that actually makes people sick
-    assert np.abs(msi_casadi - ref.msi_pct).max() < 0.2
+    gap = np.abs(msi_casadi - ref.msi_pct).max()
+    print(f"simulator vs CasADi RK4 over 60 min: max |dMSI| {gap:.4f} points (max MSI {ref.msi_pct.max():.1f} %)")
+    assert gap < 0.2
 
     # the space-domain form is the time-domain one divided by v
     fs = sickness.casadi_space_dynamics(P)
