@@ -187,3 +187,22 @@ def test_bad_input_is_named(tmp_path):
     assert cli.main(["plan", "--route", str(ROUTES / "alps_furka_pass_west.csv"), "--param", "c_ms:=-3.0",
                      "--out", str(tmp_path / "o")]) == 2
     assert not (tmp_path / "o").exists()
+
+
+def test_sweep_writes_runs_table_and_plots(tmp_path, winding):
+    route = tmp_path / "road.csv"
+    s = np.linspace(0.0, 800.0, 81)
+    x, y = winding.position(s)
+    route.write_text("x_m,y_m\n" + "\n".join(f"{a:.3f},{b:.3f}" for a, b in zip(x, y)) + "\n")
+    out = tmp_path / "sweep"
+    assert cli.main(["sweep", "--route", str(route), "--out", str(out), "--jobs", "2", "--weights", "min_time",
+                     "--weights", "adaptive=5,50"]) == 0
+    rows = np.genfromtxt(out / "table.csv", delimiter=",", names=True, dtype=None, encoding="utf-8")
+    assert set(("cost", "weight", "msi_max_pct", "msi_iso_max_pct", "travel_time_s")) <= set(rows.dtype.names)
+    assert [str(c) for c in rows["cost"]] == ["min_time", "adaptive", "adaptive"]
+    for name in ("min_time-0", "adaptive-5", "adaptive-50"):
+        assert (out / "runs" / name / "summary.json").is_file() and (out / "runs" / name / "profile.csv").is_file()
+    for png in ("pareto.png", "pareto_iso.png", "msi_similar_time.png", "msi_similar_msi.png"):
+        assert (out / png).stat().st_size > 10_000
+    assert "| adaptive | 50 |" in (out / "table.md").read_text()
+    assert cli.main(["sweep", "--route", str(route), "--out", str(out / "x"), "--weights", "fast=1"]) == 2
