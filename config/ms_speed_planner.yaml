@@ -6,9 +6,9 @@
     cost: adaptive
     c_t: 1.0
     c_u: 0.01
-    c_j: 1.0
-    c_a: 0.05
-    c_ms: 0.05
+    c_j: 50.0
+    c_a: 0.03
+    c_ms: 30.0
     v_max_mps: 36.11
     v_min_mps: 1.0
     a_max_mps2: 2.941995

@@ -51,12 +51,13 @@ class PlannerConfig:
                     lo=0.0, hi=1.0e3)
     c_u: float = _p(0.01, "Regularising jerk weight C_u [s^6/m^3]: stage cost C_u*j^2 per metre.",
                     lo=0.0, hi=1.0e3)
-    c_j: float = _p(1.0, "Jerk weight C_j of the jerk cost [s^6/m^3] (replaces C_u there, C_j >> C_u).",
+    c_j: float = _p(50.0, "Jerk weight C_j of the jerk cost [s^6/m^3] (replaces C_u there, C_j >> C_u).",
                     lo=0.0, hi=1.0e5)
-    c_a: float = _p(0.05, "Acceleration weight C_a [s^4/m^3]: stage cost C_a*(a_t^2+a_n^2) per metre.",
+    c_a: float = _p(0.03, "Acceleration weight C_a [s^4/m^3]: stage cost C_a*(a_t^2+a_n^2) per metre.",
                     lo=0.0, hi=1.0e4)
-    c_ms: float = _p(0.05, "Motion-sickness weight C_MS: stage cost C_MS*h [1/m] (ms) or "
-                     "C_MS*h*MSI/100 [1/m] (adaptive) per metre of road.", lo=0.0, hi=1.0e4)
+    c_ms: float = _p(30.0, "Motion-sickness weight C_MS [1/m]: stage cost C_MS*h (ms) or "
+                     "C_MS*h*MSI/100 (adaptive) per metre of road; the default suits adaptive "
+                     "(about +20 % travel time on the A1), ms wants about 0.1.", lo=0.0, hi=1.0e4)
     # --- vehicle limits (paper section 2) ---
     v_max_mps: float = _p(36.11, "Global speed limit [m/s] where the road gives none (130 km/h).",
                           lo=0.5, hi=100.0)

@@ -25,9 +25,12 @@ Lock-step simulated time
     ``rate_hz``), and at each tick waits until the node has answered it: the
     node ends every tick with its ``/diagnostics`` status, stamped with the
     tick time.  Inputs for a tick are published before the clock reaches
-    it (a Path is awaited until acknowledged and the node has had time to
-    build its road), so results do not depend on machine load; ``rate``
-    only caps the speed.
+    it: a Path is awaited until acknowledged and the node has had time to
+    build its road; after each odometry message the harness waits until
+    the node is idle again (none of its threads runnable, from /proc), and
+    checks in each tick's status that the node used the latest one.  So
+    results do not depend on machine load (the node's own wall-time limit
+    on a solve aside); ``rate`` only caps the speed.
 
 Nothing lost
     The node's publishers are reliable with a queue of 10; the harness

@@ -263,7 +263,7 @@ def test_live_parameters_c_ms_rejections_and_solver_fallback(tmp_path):
 
     road = winding_slice(start_m=1000.0, length_m=1200.0)
     with ros_domain(tmp_path) as domain, Peer(domain) as peer, \
-            NodeProcess(domain, {"cost": "ms"}) as proc:
+            NodeProcess(domain, {"cost": "ms", "c_ms": 0.05}) as proc:
         h = PlannerHarness(peer)
         h.wait_connected()
         client = AsyncParameterClient(peer.node, NODE)
