@@ -96,8 +96,9 @@ def winding() -> Road:
 @pytest.fixture(scope="module")
 def winding_runs(winding) -> dict[str, object]:
     runs = {}
-    for name, overrides in {"min_time": dict(cost="min_time"), "jerk": dict(cost="jerk"),
-                            "acceleration": dict(cost="acceleration"), "ms": dict(cost="ms"),
+    for name, overrides in {"min_time": dict(cost="min_time"), "jerk": dict(cost="jerk", c_j=50.0),
+                            "acceleration": dict(cost="acceleration", c_a=0.03),
+                            "ms": dict(cost="ms", c_ms=0.1),
                             "adaptive_low": dict(cost="adaptive", c_ms=2.0),
                             "adaptive_high": dict(cost="adaptive", c_ms=50.0)}.items():
         runs[name] = plan_route(winding, PlannerConfig(**overrides))
