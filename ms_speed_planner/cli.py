@@ -308,9 +308,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 _REPO_ROOT = Path(__file__).resolve().parent.parent
 DEMO_BAG = _REPO_ROOT / "bags" / "furka_hairpins"
-"""The bundled bag the demo replays (made by ``make-bag`` from alps_furka_pass_west, 7.0-8.3 km)."""
+"""The bundled bag the demo replays (made by ``make-bag`` from alps_furka_pass_west, 6.65-7.65 km)."""
 DEMO_ROUTE = Path(__file__).resolve().parent / "data" / "routes" / "alps_furka_pass_west.csv"
-DEMO_SECTION_M = (7000.0, 8300.0)
+DEMO_SECTION_M = (6650.0, 7650.0)
 
 
 def _add_make_bag(subparsers) -> None:
@@ -488,7 +488,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 def _add_demo(subparsers) -> None:
     p = subparsers.add_parser(
         "demo", help="replay the bundled Furka-pass drive in closed loop through the node",
-        description="Replay the bundled bag (bags/furka_hairpins: 1.3 km of the Furka pass road with four hairpins, "
+        description="Replay the bundled bag (bags/furka_hairpins: 1.0 km of the Furka pass road with three hairpins, "
                     "driven by the human-like driver) in closed loop through the speed_planner node, as fast as "
                     "possible, and print the summary. A previous demo output in DIR is replaced.")
     p.add_argument("--out", type=Path, default=Path("results/demo"), metavar="DIR",

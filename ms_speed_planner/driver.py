@@ -301,7 +301,9 @@ class TrackingVehicle:
 
     Notes
     -----
-    The vehicle never reverses and stops at the end of the road.
+    The vehicle never reverses.  It does not stop by itself at the end of
+    the road: the planner commands the stop (beyond the end it drives on
+    straight, see :meth:`pose`).
     """
 
     def __init__(self, road, *, s_m: float, v_mps: float = 0.0, time_constant_s: float = 0.0) -> None:
@@ -358,13 +360,19 @@ class TrackingVehicle:
             self.a_t_mps2 = self._slope if self._ramp_left_s > 0.0 else 0.0
         self.v_mps = max(self.v_mps, 0.0)
         self.s_m += max(ds, 0.0)
-        if self.s_m >= self.road.length_m:
-            self.s_m = float(self.road.length_m)
-            self.v_mps = self.a_t_mps2 = self._slope = self._ramp_left_s = 0.0
-            self._v_cmd = 0.0
 
     def pose(self) -> tuple[float, float, float, float]:
-        """Return (x [m], y [m], heading [rad], yaw rate [rad/s]) now."""
-        x, y = self.road.position(self.s_m)
-        heading = float(self.road.heading(self.s_m))
-        return float(x), float(y), heading, self.v_mps * float(self.road.curvature(self.s_m))
+        """
+        Return (x [m], y [m], heading [rad], yaw rate [rad/s]) now.
+
+        Beyond the end of the road the vehicle goes on straight along the
+        road's last heading (it stops only when commanded to).
+        """
+        length = float(self.road.length_m)
+        s = min(self.s_m, length)
+        x, y = self.road.position(s)
+        heading = float(self.road.heading(s))
+        beyond = self.s_m - s
+        if beyond > 0.0:
+            return (float(x) + beyond * math.cos(heading), float(y) + beyond * math.sin(heading), heading, 0.0)
+        return float(x), float(y), heading, self.v_mps * float(self.road.curvature(s))

@@ -38,6 +38,10 @@ Inside the NLP the first state is b = v^2 [m^2/s^2] instead of v (as in Lipp &
 Boyd's minimum-time speed planning): db/ds = 2 a_t is linear, so RK4 cannot
 be exploited near v -> 0, where steps of dv/ds = a_t/v are singular."""
 IX_V, IX_A, IX_MSI = 0, 1, 2 + ms.MSI_INDEX
+SLACK_WEIGHT = 1.0e4
+"""Penalty on the acceleration-bound slack [s per m^2/s^4]: exact, far above any multiplier here."""
+SHIFT_SPEED_TOLERANCE_MPS = 0.5
+"""The previous plan serves as fallback when its speed at the current start is this close [m/s]."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -166,8 +170,12 @@ class SpeedOptimizer:
         p_ds = ca.SX.sym("ds", n)
         params_vec = ca.vertcat(p_x0, p_ds, p_rho, p_rho_c, w, p_a, p_sus)
         decision, g, obj = [], [], 0
+        # one slack for all acceleration bounds, with an exact (L1) penalty: a horizon whose grid moved
+        # under a plan riding the bound stays feasible, and the slack is 0 whenever it can be
+        sigma = ca.SX.sym("sigma")
+
         def accel(k):  # sqrt(a_t^2 + a_n^2) <= a_max, squared; node 0 is the given state
-            return xs[k][IX_A] ** 2 + (xs[k][IX_V] * p_rho_c[k]) ** 2 - p_a**2
+            return xs[k][IX_A] ** 2 + (xs[k][IX_V] * p_rho_c[k]) ** 2 - p_a**2 - sigma
 
         # stage by stage (fatrop's structure detection): dynamics first, then the path constraint
         kinds = []
@@ -181,11 +189,12 @@ class SpeedOptimizer:
             # trapezoid in s for the state terms, the jerk over the step (model.md section 5)
             obj += p_ds[k] * (0.5 * (node_cost(xs[k], p_rho[k], w) + node_cost(xs[k + 1], p_rho[k + 1], w))
                          + w[1] * us[k] ** 2)
-        decision.append(xs[n])
+        decision += [xs[n], sigma]
+        obj += SLACK_WEIGHT * sigma
         g.append(accel(n))
         kinds.append(1.0)
         nlp = {"x": ca.vertcat(*decision), "p": params_vec, "f": obj, "g": ca.vertcat(*g)}
-        self._n_dec = int(nlp["x"].numel())
+        self._n_dec = int(nlp["x"].numel()) - 1  # stage variables; the slack comes last
         self._n_g = int(nlp["g"].numel())
         self._stage = N_X + 1
         self._g_kind = np.array(kinds)  # 0: dynamics (= 0), 1: acceleration (<= 0)
@@ -302,7 +311,8 @@ class SpeedOptimizer:
         lbx[:, IX_V], ubx[:, IX_V] = limits.v_min_mps**2, vmax**2
         lbx[:, N_X], ubx[:, N_X] = -limits.j_max_mps3, limits.j_max_mps3
         lbx[0, :N_X] = ubx[0, :N_X] = _internal(x0)
-        lbx, ubx = lbx.ravel()[: self._n_dec], ubx.ravel()[: self._n_dec]
+        lbx = np.r_[lbx.ravel()[: self._n_dec], 0.0]
+        ubx = np.r_[ubx.ravel()[: self._n_dec], np.inf]
         lbg = np.where(self._g_kind == 0, 0.0, -np.inf)
         ubg = np.zeros(self._n_g)
         rho_c = np.abs(rho) if curvature_bound_1pm is None else np.asarray(curvature_bound_1pm, dtype=float)
@@ -334,12 +344,14 @@ class SpeedOptimizer:
             ok, status = False, f"{status} but took {elapsed:.3f} s > timeout {timeout_s:.3f} s"
         if ok:
             z = np.asarray(res["x"]).ravel()
-            sol = self._unpack(z, rho, ds_m, True, status, "none", iters, elapsed)
+            if z[-1] > 1e-6:
+                status += f" (acceleration bound relaxed: +{z[-1]:.2e} m^2/s^4)"
+            sol = self._unpack(z[: self._n_dec], rho, ds_m, True, status, "none", iters, elapsed)
             self._warm = {"x": z, "lam_x": np.asarray(res["lam_x"]).ravel(),
                           "lam_g": np.asarray(res["lam_g"]).ravel()}
             self._last = sol
             return sol
-        return self._fallback(x0, rho, ds_m, limits, status, iters, elapsed)
+        return self._fallback(x0, rho, ds_m, limits, status, iters, elapsed, warm_shift)
 
     def _set_limits(self, max_iter: int, timeout_s: float) -> None:
         # nlpsol options are fixed at construction: rebuild only when the limits change
@@ -358,19 +370,19 @@ class SpeedOptimizer:
         if self._warm is not None:
             # previous solution (primal and dual) read at stage index k + shift, clamped to the last
             idx = np.clip(np.arange(n + 1) + shift, 0.0, n)
-            z = _interp_rows(np.concatenate([self._warm["x"], [0.0]]).reshape(n + 1, st), idx)
-            z = z.ravel()[: self._n_dec]
+            z = _interp_rows(np.r_[self._warm["x"][: self._n_dec], 0.0].reshape(n + 1, st), idx)
+            z = np.r_[z.ravel()[: self._n_dec], 0.0]
             z[:N_X] = _internal(x0)
-            lam_x = _interp_rows(np.concatenate([self._warm["lam_x"], [0.0]]).reshape(n + 1, st), idx)
+            lam_x = _interp_rows(np.r_[self._warm["lam_x"][: self._n_dec], 0.0].reshape(n + 1, st), idx)
             table = np.zeros((n + 1, N_X + 1))
             table[self._g_row, self._g_col] = self._warm["lam_g"]
             lam_g = _interp_rows(table, idx)[self._g_row, self._g_col]
-            return {"x": z, "lam_x": lam_x.ravel()[: self._n_dec], "lam_g": lam_g}
+            return {"x": z, "lam_x": np.r_[lam_x.ravel()[: self._n_dec], 0.0], "lam_g": lam_g}
         z = np.zeros((n + 1, st))
         z[:, :N_X] = _internal(x0)
         z[:, IX_V] = np.minimum(x0[IX_V], vmax) ** 2
         z[:, IX_A] = 0.0
-        return {"x": z.ravel()[: self._n_dec]}
+        return {"x": np.r_[z.ravel()[: self._n_dec], 0.0]}
 
     def _unpack(self, z: np.ndarray, rho: np.ndarray, ds_m: np.ndarray, success: bool, status: str,
                 fallback: str, iters: int, elapsed: float) -> OcpSolution:
@@ -390,15 +402,17 @@ class SpeedOptimizer:
                            iterations=iters, solve_time_s=elapsed)
 
     def _fallback(self, x0: np.ndarray, rho: np.ndarray, ds_m: np.ndarray, limits: Limits, status: str,
-                  iters: int, elapsed: float) -> OcpSolution:
+                  iters: int, elapsed: float, shift: float) -> OcpSolution:
         n, st = self.horizon_steps, self._stage
         last = self._last
-        if last is not None and np.allclose(last.states[1, :2], x0[:2], rtol=1e-3, atol=1e-3):
-            # previous plan shifted by one step, its last node repeated
-            z_prev = np.concatenate([_internal(last.states), np.r_[last.j_mps3, 0.0][:, None]], axis=1).ravel()
-            z = np.concatenate([z_prev[st:], z_prev[-st:]])[: self._n_dec].copy()
-            z[:N_X] = _internal(x0)
-            sol = self._unpack(z, rho, ds_m, False, status, "shifted", iters, elapsed)
+        shifted = None
+        if last is not None:
+            # previous plan read at stage k + shift, its last node repeated
+            table = np.concatenate([_internal(last.states), np.r_[last.j_mps3, 0.0][:, None]], axis=1)
+            shifted = _interp_rows(table, np.clip(np.arange(n + 1) + shift, 0.0, n))
+        if shifted is not None and abs(np.sqrt(shifted[0, IX_V]) - x0[IX_V]) <= SHIFT_SPEED_TOLERANCE_MPS:
+            shifted[0, :N_X] = _internal(x0)
+            sol = self._unpack(shifted.ravel()[: self._n_dec], rho, ds_m, False, status, "shifted", iters, elapsed)
         else:
             s_nodes = np.concatenate([[0.0], np.cumsum(ds_m)])
             v, a, j = deceleration_profile(x0[IX_V], x0[IX_A], s_nodes, decel_mps2=0.5 * limits.a_max_mps2,

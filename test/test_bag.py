@@ -280,10 +280,19 @@ def test_ideal_tracking_meets_each_command(road):
     x, y, heading, yaw_rate = v.pose()
     assert (x, y) == pytest.approx(tuple(float(c) for c in road.position(v.s_m)))
     assert yaw_rate == pytest.approx(3.0 * float(road.curvature(v.s_m)))
-    v.command(v_mps=50.0, horizon_s=0.1)
-    for _ in range(200):
-        v.advance(0.05)
-    assert v.s_m == road.length_m and v.v_mps == 0.0        # stops at the end of the road
+    # beyond the end of the road: straight on along the last heading, until commanded to stop
+    v.set_road(road, s_m=road.length_m - 1.0)
+    v.command(v_mps=2.0, horizon_s=0.1)
+    v.advance(1.5)
+    x, y, heading, yaw_rate = v.pose()
+    x1, y1 = (float(c) for c in road.position(road.length_m))
+    h1 = float(road.heading(road.length_m))
+    assert v.s_m > road.length_m and yaw_rate == 0.0 and heading == pytest.approx(h1)
+    assert (x, y) == pytest.approx((x1 + (v.s_m - road.length_m) * math.cos(h1),
+                                    y1 + (v.s_m - road.length_m) * math.sin(h1)))
+    v.command(v_mps=0.0, horizon_s=0.1)
+    v.advance(0.1)
+    assert v.v_mps == 0.0
 
 
 def test_lag_tracking_is_first_order(road):

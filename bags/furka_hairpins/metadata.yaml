@@ -5,17 +5,17 @@ rosbag2_bagfile_information:
     ms_speed_planner.driver: 'human-like: a_lat <= 2 m/s^2, v <= 36.11 m/s, a in [-1.5,
       1] m/s^2'
     ms_speed_planner.route: alps_furka_pass_west.csv
-    ms_speed_planner.section_m: 7000-8300 m
+    ms_speed_planner.section_m: 6650-7650 m
   duration:
-    nanoseconds: 170000000000
+    nanoseconds: 143350000000
   files:
   - duration:
-      nanoseconds: 170000000000
-    message_count: 3402
+      nanoseconds: 143350000000
+    message_count: 2869
     path: furka_hairpins.mcap
     starting_time:
       nanoseconds_since_epoch: 1735689600000000000
-  message_count: 3402
+  message_count: 2869
   relative_file_paths:
   - furka_hairpins.mcap
   ros_distro: rosbags
@@ -31,7 +31,7 @@ rosbag2_bagfile_information:
       type: nav_msgs/msg/Path
       type_description_hash: 
         RIHS01_1957a5bb3cee5da65c4e52e52b65a93df227efce4c20f8458b36e73066ca334b
-  - message_count: 3401
+  - message_count: 2868
     topic_metadata:
       name: /odom
       offered_qos_profiles: []
