@@ -399,6 +399,7 @@ class _Bag:
             raise _bag_error(self.path, exc) from None
 
     def close(self) -> None:
+        """Close the reader (never raises)."""
         try:
             self.reader.close()
         except Exception:  # noqa: BLE001
@@ -411,6 +412,7 @@ class _Bag:
         self.close()
 
     def info(self) -> BagInfo:
+        """Return the bag's :class:`BagInfo`."""
         r = self.reader
         topics = {}
         for conn in r.connections:
@@ -432,6 +434,7 @@ class _Bag:
                        message_count=count, topics=topics)
 
     def messages(self, topics: Sequence[str]) -> Iterator[tuple[str, str, int, bytes]]:
+        """Yield (topic, type, timestamp, CDR bytes) of ``topics``; reading errors become BagError."""
         conns = [c for c in self.reader.connections if c.topic in set(topics)]
         if not conns:
             return
@@ -1026,6 +1029,18 @@ def analyse_replay(out_bag: str | os.PathLike, *, closed_loop: bool, odom_topic:
         loop, ``RECORDED_PREFIX + odom_topic``, else ``odom_topic``).
     sickness, iso_filter
         UniPG parameters and ISO filter of :func:`driven_motion`.
+
+    Returns
+    -------
+    ReplayAnalysis
+        :meth:`ReplayAnalysis.summary` gives the figures of summary.json.
+
+    Raises
+    ------
+    BagError
+        The bag is unreadable or lacks the odometry.
+    InputError
+        Too little odometry to evaluate.
     """
     source = Path(out_bag)
     driven_odom = read_odometry(source, topic=odom_topic)

@@ -334,7 +334,8 @@ def _add_make_bag(subparsers) -> None:
     p.add_argument("--a-accel-mps2", type=float, default=1.0, help="largest acceleration (default: %(default)s)")
     p.add_argument("--a-decel-mps2", type=float, default=1.5, help="largest deceleration (default: %(default)s)")
     p.add_argument("--rate-hz", type=float, default=20.0, help="odometry rate (default: %(default)s)")
-    p.add_argument("--path-spacing-m", type=float, default=2.0, help="distance between Path poses (default: %(default)s)")
+    p.add_argument("--path-spacing-m", type=float, default=2.0,
+                   help="distance between Path poses (default: %(default)s)")
     p.add_argument("--path-period-s", type=float, default=0.0,
                    help="repeat the Path every this many seconds (default: 0, once)")
     p.add_argument("--path-topic", default=DEFAULT_PATH_TOPIC, help="default: %(default)s")
@@ -381,7 +382,7 @@ def _cmd_make_bag(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_replay_arguments(p, *, bag_required: bool) -> None:
+def _add_replay_arguments(p) -> None:
     from ms_speed_planner.bag import DEFAULT_ODOM_TOPIC, DEFAULT_PATH_TOPIC
 
     p.add_argument("--param", action="append", default=[], metavar="NAME:=VALUE",
@@ -477,7 +478,7 @@ def _add_replay(subparsers) -> None:
     p.add_argument("--rate", type=float, default=1.0,
                    help="simulated seconds per wall second, at most (default: 1; 0 or inf: as fast as possible)")
     p.add_argument("--closed-loop", action="store_true", help="drive a simulated vehicle with the node's commands")
-    _add_replay_arguments(p, bag_required=True)
+    _add_replay_arguments(p)
     p.set_defaults(handler=_cmd_replay)
 
 
@@ -496,7 +497,7 @@ def _add_demo(subparsers) -> None:
     p.add_argument("--bag", type=Path, default=None, metavar="BAG",
                    help="bag to replay (default: the bundled bags/furka_hairpins)")
     p.add_argument("--rate", type=float, default=0.0, help="speed cap (default: 0, as fast as possible)")
-    _add_replay_arguments(p, bag_required=False)
+    _add_replay_arguments(p)
     p.set_defaults(handler=_cmd_demo)
 
 

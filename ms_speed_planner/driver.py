@@ -281,6 +281,10 @@ def human_drive(road, *, a_lat_max_mps2: float = 2.0, v_max_mps: float = 36.11, 
 # the vehicle of a closed-loop replay
 
 
+SNAP_MPS = 1e-4
+"""A lagging vehicle this close to its commanded speed has reached it [m/s] (so that it can stop)."""
+
+
 class TrackingVehicle:
     """
     A point mass on a road that tracks commanded speeds.
@@ -349,6 +353,8 @@ class TrackingVehicle:
             dv = self.v_mps - self._v_cmd
             ds = self._v_cmd * dt_s + dv * tau * (1.0 - e)
             self.v_mps = self._v_cmd + dv * e
+            if abs(self.v_mps - self._v_cmd) < SNAP_MPS:   # the exponential would never arrive
+                self.v_mps = self._v_cmd
             self.a_t_mps2 = (self._v_cmd - self.v_mps) / tau
         else:
             ramp = min(dt_s, self._ramp_left_s)

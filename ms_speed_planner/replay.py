@@ -242,6 +242,7 @@ class _Harness:
 
     # --------------------------------------------------------------------------------- start/stop
     def start(self) -> None:
+        """Start the node process and the harness's two DDS participants; wait until all are connected."""
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -794,6 +795,7 @@ class _Harness:
                 "lost_events": {k: v for k, v in self.lost.items() if v}}
 
     def stop_node_only(self) -> None:
+        """Stop the node process with SIGINT (its clean shutdown), keeping the harness's endpoints."""
         if self.proc is not None and self.proc.poll() is None:
             try:
                 os.killpg(self.proc.pid, signal.SIGINT)
