@@ -30,6 +30,13 @@ def straight_road(length_m: float) -> Road:
     return Road.from_points(np.array([0.0, length_m]), np.array([0.0, 0.0]), source="<straight>")
 
 
+def write_route_csv(path, road: Road, length_m: float):
+    """Write the first ``length_m`` of ``road`` as an x_m,y_m CSV every 10 m; return the path."""
+    x, y = road.position(np.linspace(0.0, length_m, int(length_m / 10.0) + 1))
+    path.write_text("x_m,y_m\n" + "\n".join(f"{a:.3f},{b:.3f}" for a, b in zip(x, y)) + "\n")
+    return path
+
+
 def assert_constraints(result, config: PlannerConfig) -> None:
     a_total = np.hypot(result.a_t_mps2, result.a_n_mps2)
     assert a_total.max() <= config.a_max_mps2 + TOL
@@ -127,10 +134,7 @@ def test_every_run_respects_the_constraints_and_stops(winding_runs, winding):
 
 
 def test_plan_command_writes_profile_summary_and_plot(tmp_path, winding):
-    route = tmp_path / "road.csv"
-    s = np.linspace(0.0, 1500.0, 151)
-    x, y = winding.position(s)
-    route.write_text("x_m,y_m\n" + "\n".join(f"{a:.3f},{b:.3f}" for a, b in zip(x, y)) + "\n")
+    route = write_route_csv(tmp_path / "road.csv", winding, 1500.0)
     out = tmp_path / "out"
     assert cli.main(["plan", "--route", str(route), "--cost", "adaptive", "--weight", "10.0",
                      "--out", str(out)]) == 0
@@ -191,10 +195,7 @@ def test_bad_input_is_named(tmp_path):
 
 
 def test_sweep_writes_runs_table_and_plots(tmp_path, winding):
-    route = tmp_path / "road.csv"
-    s = np.linspace(0.0, 800.0, 81)
-    x, y = winding.position(s)
-    route.write_text("x_m,y_m\n" + "\n".join(f"{a:.3f},{b:.3f}" for a, b in zip(x, y)) + "\n")
+    route = write_route_csv(tmp_path / "road.csv", winding, 800.0)
     out = tmp_path / "sweep"
     assert cli.main(["sweep", "--route", str(route), "--out", str(out), "--jobs", "2", "--weights", "min_time",
                      "--weights", "adaptive=5,50"]) == 0
