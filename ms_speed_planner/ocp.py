@@ -331,14 +331,15 @@ class SpeedOptimizer:
             status, ok, iters = "max_iter=0: no iteration allowed", False, 0
             res = None
         else:
-            try:
-                res = self._solver(**args)
-                stats = self._solver.stats()
-                status = str(stats.get("return_status", "unknown"))
-                ok = bool(stats.get("success", False))
-                iters = int(stats.get("iter_count", 0))
-            except RuntimeError as exc:  # solver raised (e.g. NaN in evaluation)
-                res, status, ok, iters = None, f"solver error: {exc}", False, 0
+            # first with the slack fixed at 0 (the exact problem, fastest); only when that fails, and
+            # time is left, again with the slack free (feasible whenever the grid moved under a plan
+            # that rode the acceleration bound)
+            args["ubx"] = np.r_[ubx[:-1], 0.0]
+            res, status, ok, iters = self._call(args)
+            if not ok and time.perf_counter() - t0 < 0.5 * timeout_s:
+                args["ubx"] = ubx
+                res, status2, ok, iters2 = self._call(args)
+                status, iters = f"{status2} (retried with a relaxable acceleration bound after {status})", iters + iters2
         elapsed = time.perf_counter() - t0
         if ok and elapsed > timeout_s:
             ok, status = False, f"{status} but took {elapsed:.3f} s > timeout {timeout_s:.3f} s"
@@ -352,6 +353,16 @@ class SpeedOptimizer:
             self._last = sol
             return sol
         return self._fallback(x0, rho, ds_m, limits, status, iters, elapsed, warm_shift)
+
+    def _call(self, args: dict) -> tuple[dict | None, str, bool, int]:
+        """Run the solver once; return (result, status, success, iterations), never raising."""
+        try:
+            res = self._solver(**args)
+        except RuntimeError as exc:  # solver raised (e.g. NaN in evaluation)
+            return None, f"solver error: {exc}", False, 0
+        stats = self._solver.stats()
+        return res, str(stats.get("return_status", "unknown")), bool(stats.get("success", False)), \
+            int(stats.get("iter_count", 0))
 
     def _set_limits(self, max_iter: int, timeout_s: float) -> None:
         # nlpsol options are fixed at construction: rebuild only when the limits change
