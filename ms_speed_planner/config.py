@@ -23,7 +23,7 @@ G_MPS2 = 9.80665
 COST_NAMES = ("min_time", "jerk", "acceleration", "ms", "adaptive")
 """Cost functions of the paper (Tables 1-3), selectable by name."""
 
-SOLVER_NAMES = ("ipopt", "sqp")
+SOLVER_NAMES = ("ipopt",)
 ISO_FILTER_NAMES = ("exact", "zuo_nayfeh_5")
 
 
@@ -81,7 +81,7 @@ class PlannerConfig:
                             lo=5, hi=400, read_only=True)
     step_time_s: float = _p(0.5, "Step of each optimisation in time units: ds = v0*step_time_s [s].",
                             lo=0.05, hi=5.0, read_only=True)
-    solver: str = _p("ipopt", "NLP solver: ipopt (interior point) or sqp (CasADi sqpmethod + qrqp; experimental).", choices=SOLVER_NAMES, read_only=True)
+    solver: str = _p("ipopt", "NLP solver: ipopt (the others tried are in docs/performance.md).", choices=SOLVER_NAMES, read_only=True)
     max_iter: int = _p(200, "Iteration limit of one solve [1].", lo=0, hi=10000)
     solve_timeout_s: float = _p(0.5, "Wall-time limit of one solve [s]; past it the fallback is used.",
                                 lo=0.001, hi=60.0)

@@ -119,8 +119,8 @@ class SpeedOptimizer:
     ----------
     horizon_steps : int
         Number of steps N of the horizon.
-    solver : {"ipopt", "fatrop", "sqp"}
-        NLP solver (``sqp``: CasADi sqpmethod with the qrqp QP solver).
+    solver : {"ipopt"}
+        NLP solver (fatrop and CasADi's sqpmethod were tried: docs/performance.md).
     sickness : SicknessParams, optional
         UniPG parameters (susceptibility is a per-solve value, see :meth:`solve`).
     """
@@ -170,14 +170,15 @@ class SpeedOptimizer:
         p_ds = ca.SX.sym("ds", n)
         params_vec = ca.vertcat(p_x0, p_ds, p_rho, p_rho_c, w, p_a, p_sus)
         decision, g, obj = [], [], 0
-        # one slack for all acceleration bounds, with an exact (L1) penalty: a horizon whose grid moved
-        # under a plan riding the bound stays feasible, and the slack is 0 whenever it can be
+        # one slack for all acceleration bounds, with an exact (L1) penalty; fixed at 0 except in the
+        # retry of a failed solve (see solve()), where it keeps a horizon feasible whose grid moved
+        # under a plan that rode the bound
         sigma = ca.SX.sym("sigma")
 
         def accel(k):  # sqrt(a_t^2 + a_n^2) <= a_max, squared; node 0 is the given state
             return xs[k][IX_A] ** 2 + (xs[k][IX_V] * p_rho_c[k]) ** 2 - p_a**2 - sigma
 
-        # stage by stage (fatrop's structure detection): dynamics first, then the path constraint
+        # stage by stage (X0, U0, X1, ...): dynamics first, then the path constraint
         kinds = []
         for k in range(n):
             decision += [xs[k], us[k]]
@@ -209,28 +210,16 @@ class SpeedOptimizer:
         rows.append(n)
         cols.append(N_X)
         self._g_row, self._g_col = np.array(rows), np.array(cols)
-        if solver == "ipopt":
-            opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                    # tol 1e-5 with a tight constraint tolerance: a third of the iterations of 1e-6
-                    "ipopt.tol": 1e-5, "ipopt.constr_viol_tol": 1e-6,
-                    "ipopt.acceptable_tol": 1e-4, "ipopt.acceptable_iter": 5,
-                    "ipopt.mu_strategy": "adaptive", "ipopt.warm_start_init_point": "yes",
-                    "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6,
-                    "ipopt.mu_init": 1e-3, "ipopt.linear_solver": "mumps"}
-            plugin = "ipopt"
-        elif solver == "fatrop":
-            opts = {"structure_detection": "auto", "expand": True, "print_time": False,
-                    "fatrop.print_level": 0, "equality": (self._g_kind == 0).tolist()}
-            plugin = "fatrop"
-        elif solver == "sqp":
-            opts = {"qpsol": "qrqp", "print_time": False, "print_header": False,
-                    "print_iteration": False, "print_status": False, "hessian_approximation": "exact",
-                    "qpsol_options": {"print_iter": False, "print_header": False, "error_on_fail": False},
-                    "error_on_fail": False}
-            plugin = "sqpmethod"
-        else:
-            raise SolverError(f"unknown solver {solver!r}; choose ipopt, fatrop or sqp")
-        self._nlp_args = (plugin, nlp, opts)
+        if solver != "ipopt":
+            raise SolverError(f"unknown solver {solver!r}; only ipopt is available (see docs/performance.md)")
+        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                # tol 1e-5 with a tight constraint tolerance: a third of the iterations of 1e-6
+                "ipopt.tol": 1e-5, "ipopt.constr_viol_tol": 1e-6,
+                "ipopt.acceptable_tol": 1e-4, "ipopt.acceptable_iter": 5,
+                "ipopt.mu_strategy": "adaptive", "ipopt.warm_start_init_point": "yes",
+                "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6,
+                "ipopt.mu_init": 1e-3, "ipopt.linear_solver": "mumps"}
+        self._nlp_args = (nlp, opts)
         self._limits_key = None
         self._set_limits(200, 1.0)
 
@@ -370,11 +359,9 @@ class SpeedOptimizer:
         if self._limits_key == key or max_iter == 0:
             return
         self._limits_key = key
-        plugin, nlp, opts = self._nlp_args
-        extra = {"ipopt": {"ipopt.max_iter": max_iter, "ipopt.max_wall_time": timeout_s},
-                 "sqpmethod": {"max_iter": max_iter},
-                 "fatrop": {"fatrop.max_iter": max_iter}}[plugin]
-        self._solver = ca.nlpsol("ocp", plugin, nlp, {**opts, **extra})
+        nlp, opts = self._nlp_args
+        extra = {"ipopt.max_iter": max_iter, "ipopt.max_wall_time": timeout_s}
+        self._solver = ca.nlpsol("ocp", "ipopt", nlp, {**opts, **extra})
 
     def _initial_guess(self, x0: np.ndarray, vmax: np.ndarray, shift: float) -> dict:
         n, st = self.horizon_steps, self._stage
