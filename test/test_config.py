@@ -66,3 +66,13 @@ def test_config_is_frozen():
     cfg = PlannerConfig()
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.c_ms = 3.0  # type: ignore[misc]
+
+
+def test_node_docs_list_every_parameter_with_its_default():
+    import re
+
+    rows = dict(re.findall(r"^\| `(\w+)` \| \w+ \| ([^|]+) \|", (ROOT / "docs" / "node.md").read_text(), re.M))
+    cfg = PlannerConfig()
+    for f in parameter_specs():
+        assert f.name in rows, f.name
+        assert rows[f.name].strip() == str(getattr(cfg, f.name)), f.name
