@@ -393,7 +393,7 @@ class SpeedOptimizer:
         inv_v = 1.0 / v
         t = np.concatenate([[0.0], np.cumsum(0.5 * ds_m * (inv_v[1:] + inv_v[:-1]))])
         s = np.concatenate([[0.0], np.cumsum(ds_m)])
-        h = np.array([float(ms.conflict_from_state(states[k, 2:], self.sickness)) for k in range(n + 1)])
+        h = np.asarray(ms.conflict_from_state(states[:, 2:].T, self.sickness))
         return OcpSolution(s_m=s, t_s=t, v_mps=v.copy(), a_t_mps2=states[:, IX_A].copy(),
                            a_n_mps2=v**2 * rho, j_mps3=jerk, h=h, msi_pct=states[:, IX_MSI].copy(),
                            states=states, success=success, status=status, fallback=fallback,
