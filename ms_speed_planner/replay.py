@@ -571,6 +571,8 @@ class _Harness:
         i = 0
         last_progress = 0.0
         while True:
+            if _STOP_REQUESTED.is_set():  # Ctrl-C whose KeyboardInterrupt a callback may have swallowed
+                raise KeyboardInterrupt
             candidates = [c for c in (inputs[i].t_ns if i < len(inputs) else None, next_odom, next_tick)
                           if c is not None]
             t = min(candidates)
@@ -928,6 +930,10 @@ def replay(*, bag: str | os.PathLike, out: str | os.PathLike, closed_loop: bool 
     writer = None
     harness = None
     interrupted = False
+    _STOP_REQUESTED.clear()
+    previous_handler = None
+    if threading.current_thread() is threading.main_thread():
+        previous_handler = signal.signal(signal.SIGINT, _on_sigint)
     try:
         # the output directory is the rosbag2 bag; summary, plot and node log go next to its files
         bag_dir = staged.path
@@ -972,11 +978,23 @@ def replay(*, bag: str | os.PathLike, out: str | os.PathLike, closed_loop: bool 
             writer.abort()
         staged.discard()
         raise
+    finally:
+        if previous_handler is not None:
+            signal.signal(signal.SIGINT, previous_handler)
     result = ReplayResult(out=final, summary=summary, plot=final / PLOT_FILE if plot else None,
                           interrupted=interrupted)
     if interrupted:
         raise _Interrupted(result)
     return result
+
+
+_STOP_REQUESTED = threading.Event()
+"""Set by Ctrl-C; the replay loop checks it, so an interrupt is never lost inside a callback."""
+
+
+def _on_sigint(signum, frame) -> None:
+    _STOP_REQUESTED.set()
+    raise KeyboardInterrupt
 
 
 class _Interrupted(KeyboardInterrupt):
