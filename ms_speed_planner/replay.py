@@ -385,18 +385,15 @@ class _Harness:
 
     def stop(self) -> None:
         """Stop the node, then the harness's DDS participants (idempotent; never raises)."""
-        if self.proc is not None and self.proc.poll() is None:
-            try:
-                os.killpg(self.proc.pid, signal.SIGINT)
-                self.proc.wait(timeout=10.0)
-            except (subprocess.TimeoutExpired, ProcessLookupError, PermissionError):
-                for sig, wait in ((signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
-                    try:
-                        os.killpg(self.proc.pid, sig)
-                        self.proc.wait(timeout=wait)
-                        break
-                    except (subprocess.TimeoutExpired, ProcessLookupError, PermissionError):
-                        continue
+        self.stop_node_only()
+        if self.proc is not None and self.proc.poll() is None:  # SIGINT was not enough: escalate
+            for sig, wait in ((signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
+                try:
+                    os.killpg(self.proc.pid, sig)
+                    self.proc.wait(timeout=wait)
+                    break
+                except (subprocess.TimeoutExpired, ProcessLookupError, PermissionError):
+                    continue
         if self._audit_thread is not None:
             self._audit_stop.set()
             self._audit_thread.join(timeout=2.0)
