@@ -242,6 +242,23 @@ def test_header_stamp_is_read_from_the_cdr_bytes_as_rclpy_wrote_them():
         M.header_stamp_ns(b"\x00\x07\x00\x00" + bytes(8))
 
 
+def test_clock_bytes_equal_rclpys_serialisation():
+    from rclpy.serialization import deserialize_message, serialize_message
+    from rosgraph_msgs.msg import Clock
+
+    from ms_speed_planner.errors import BagError
+
+    for t_ns in (0, 1, 1_797_000_123_456_789_012, (2**31 - 1) * 1_000_000_000 + 999_999_999):
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = t_ns // 1_000_000_000, t_ns % 1_000_000_000
+        assert M.clock_cdr(t_ns) == serialize_message(msg)
+        back = deserialize_message(M.clock_cdr(t_ns), Clock)
+        assert back.clock.sec * 1_000_000_000 + back.clock.nanosec == t_ns
+    for bad in (-1, 2**31 * 1_000_000_000):
+        with pytest.raises(BagError, match="outside the int32 seconds"):
+            M.clock_cdr(bad)
+
+
 PUBLISHER = """
 import json, sys, time
 import rclpy

@@ -23,7 +23,7 @@ from typing import Any, Callable
 from ms_speed_planner import interface as iface
 from ms_speed_planner.errors import ReplayError
 from ms_speed_planner.io.bag import BagWriter
-from ms_speed_planner.io.messages import header_stamp_ns
+from ms_speed_planner.io.messages import clock_cdr, header_stamp_ns
 from ms_speed_planner.ros.replay.process import NodeProcess
 
 NS = 1_000_000_000
@@ -84,6 +84,7 @@ class Link:
     def connect(self, timeout_s: float) -> None:
         """Create the publishers and the recorded subscriptions; wait until the node is matched both ways."""
         from nav_msgs.msg import Odometry, Path
+        from rclpy.event_handler import PublisherEventCallbacks
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
 
@@ -91,15 +92,18 @@ class Link:
 
         reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                               durability=DurabilityPolicy.VOLATILE)
-        self._clock_msg = Clock()
+        # No QoS event handlers: every one is a waitable that each spin puts in the wait set, about
+        # 20 us apiece in rclpy's executor, and the harness spins several times a tick (docs/performance.md).
+        quiet = PublisherEventCallbacks(use_default_callbacks=False)
         self.pub_clock = self.node.create_publisher(Clock, "/clock", QoSProfile(
-            depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST))
+            depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST), event_callbacks=quiet)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         types = {"path": Path, "odometry": Odometry, "speed_limit": SpeedLimit, "road_speed_limits": RoadSpeedLimits}
         for kind, topic in self.input_topics.items():
             self._publishers[kind] = self.node.create_publisher(types[kind], topic,
-                                                                latched if kind == "path" else reliable)
+                                                                latched if kind == "path" else reliable,
+                                                                event_callbacks=quiet)
         deadline = time.monotonic() + timeout_s
         for topic in [t.resolved for t in iface.OUTPUTS]:
             self._subscribe(topic)
@@ -139,7 +143,7 @@ class Link:
 
         self._subs[topic] = self.node.create_subscription(
             cls, topic, lambda data, topic=topic: self._on_output(topic, data), qos, raw=True,
-            event_callbacks=SubscriptionEventCallbacks(message_lost=lost))
+            event_callbacks=SubscriptionEventCallbacks(message_lost=lost, use_default_callbacks=False))
 
     def _offered_qos(self, topic: str) -> list:
         """The QoS the node offers on ``topic``, as rosbags Qos (recorded in the bag's metadata)."""
@@ -194,9 +198,7 @@ class Link:
     # ------------------------------------------------------------------------------ inputs
     def publish_clock(self, t_ns: int) -> None:
         """Move the node's clock (use_sim_time) to ``t_ns``."""
-        msg = self._clock_msg
-        msg.clock.sec, msg.clock.nanosec = t_ns // NS, t_ns % NS   # one message, reused: building one costs
-        self.pub_clock.publish(msg)
+        self.pub_clock.publish(clock_cdr(t_ns))
         self.clock_ns = t_ns
 
     def publish(self, kind: str, data: bytes) -> None:
