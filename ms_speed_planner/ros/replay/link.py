@@ -92,8 +92,8 @@ class Link:
 
         reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                               durability=DurabilityPolicy.VOLATILE)
-        # No QoS event handlers: every one is a waitable that each spin puts in the wait set, about
-        # 20 us apiece in rclpy's executor, and the harness spins several times a tick (docs/performance.md).
+        # No QoS event handlers on the harness's own endpoints: each is a waitable that every spin puts
+        # in the wait set, and the harness spins several times a tick (docs/performance.md).
         quiet = PublisherEventCallbacks(use_default_callbacks=False)
         self.pub_clock = self.node.create_publisher(Clock, "/clock", QoSProfile(
             depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST), event_callbacks=quiet)
