@@ -152,6 +152,30 @@ def test_iteration_limit_is_applied_without_rebuild_and_reported():
     assert full.success and full.solver_used == "ipopt" and full.iterations > 2
 
 
+def test_sqp_gives_up_after_its_qp_calls_and_ipopt_takes_over(furka):
+    cfg = PlannerConfig(horizon_steps=N, solve_timeout_s=0.0, solver="sqp")
+    x0 = np.zeros(N_X)
+    x0[IX_V] = 12.0
+    window = HorizonPlanner(furka, cfg).window(0.0, 12.0, cfg)
+    calls = []
+    for budget in (None, 1):
+        opt = SpeedOptimizer(horizon_steps=N, solver="sqp")
+        sq = opt._sqp
+        step = sq._step_eval
+        sq._step_eval = lambda: (calls.append(budget), step())[1]
+        if budget is not None:
+            sq.max_qp = budget
+        sol = _solve(opt, x0, window, cfg)
+        assert sol.success, sol.status
+        if budget is None:  # a cold start: the SQP needs several QPs, and solves the problem itself
+            assert sol.solver_used == "sqp" and calls.count(None) >= 2
+            v_sqp = sol.v_mps
+        else:
+            assert calls.count(1) == 1
+            assert sol.solver_used == "ipopt" and "SQP, 1 QP calls" in sol.status
+            np.testing.assert_allclose(sol.v_mps, v_sqp, atol=1e-3)
+
+
 def test_no_wall_time_limit_gives_the_same_result_twice(furka):
     cfg = PlannerConfig(horizon_steps=N, solve_timeout_s=0.0, solver="sqp")
     runs = []

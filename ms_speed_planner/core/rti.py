@@ -21,8 +21,9 @@ function.  A point is accepted when it satisfies the first-order conditions
 (primal infeasibility and stationarity within :data:`TOL_PRIMAL` and
 :data:`TOL_STATIONARITY`).  Warm-started from the previous plan, one QP per
 tick usually suffices (a real-time iteration whose step was checked).  When
-it does not converge within its iterations, :class:`SqpSolver` reports failure
-and the caller falls back to IPOPT.
+it does not converge within its iterations (:data:`SQP_MAX_ITER`) or its QP
+calls (:data:`SQP_MAX_QP`), :class:`SqpSolver` reports failure and the caller
+falls back to IPOPT.
 
 The per-stage functions (value, Jacobian and Lagrangian Hessian of one stage)
 are compiled to C once per machine and cached (:func:`compiled_stage_functions`);
@@ -60,6 +61,8 @@ QP_TOL = 1e-4
 """Largest accepted KKT residual of a QP solution (HPIPM's own status is not visible inside the step)."""
 SQP_MAX_ITER = 6
 """Iterations of one SQP solve before it gives up (the caller then runs IPOPT)."""
+SQP_MAX_QP = 8
+"""QP calls of one SQP solve, regularisation retries included, before it gives up (docs/performance.md)."""
 REGULARISATION = (0.0, 1e-6, 1e-4, 1e-2, 1.0)
 """Multiples of the identity added to the Hessian, in turn, while HPIPM fails on the QP (indefinite Hessian)."""
 REG_WEIGHT = np.ones(N_XS + 2)
@@ -191,11 +194,17 @@ class SqpSolver:
         L1 weight of each node's acceleration-bound slack.
     compile : bool
         Compile the stage functions to C (cached); False runs them in CasADi's VM.
+
+    Attributes
+    ----------
+    max_qp : int
+        QP calls a solve may make (default :data:`SQP_MAX_QP`).
     """
 
     def __init__(self, n: int, params: ms.SicknessParams, slack_weight: float, *, compile: bool = True,
                  hpipm_options: dict | None = None) -> None:
         self.n = n
+        self.max_qp = SQP_MAX_QP
         full, fg = stage_functions(params, slack_weight)
         self.backend = "virtual machine"
         if compile:
@@ -422,6 +431,7 @@ class SqpSolver:
         nu_pen = 1.0
         level = 0
         status, ok, it = "max_iter", False, 0
+        n_qp = 0
         while True:
             self._write_stages(z, self.b_X, self.b_j, self.b_s)
             self._lin_eval()
@@ -446,6 +456,9 @@ class SqpSolver:
             # exact Hessian first; while HPIPM fails or returns a saddle point, a regularised one
             for reg in REGULARISATION[level:]:
                 self.b_reg[0] = reg
+                n_qp += 1
+                if n_qp > self.max_qp:
+                    break
                 self._step_eval()
                 if (self._step_buf.ret() == 0 and np.isfinite(self.o_qpres[0]) and self.o_qpres[0] <= QP_TOL
                         and self.o_curv[0] >= 0.0):
@@ -453,6 +466,10 @@ class SqpSolver:
                     break
             else:
                 status = f"QP failed (residual {self.o_qpres[0]:.1e}, SQP iteration {it})"
+                break
+            if n_qp > self.max_qp:   # this iteration did not finish: it - 1 steps were taken
+                it -= 1
+                status = f"Maximum_Iterations_Exceeded (SQP, {self.max_qp} QP calls)"
                 break
             d = self.o_d
             # L1 merit line search (penalty above the QP's multipliers)
