@@ -145,20 +145,26 @@ def header_stamp_ns(data: bytes | memoryview, *, in_first_element: bool = False)
     return sec * NS + nanosec
 
 
+_CDR_LE = b"\x00\x01\x00\x00"
+"""The CDR encapsulation header of little-endian plain CDR."""
+
+
 def clock_cdr(t_ns: int) -> bytes:
     """
     Return the CDR bytes of a rosgraph_msgs/Clock at ``t_ns`` (for ``Publisher.publish(bytes)``).
 
-    The layout of :func:`header_stamp_ns` (little-endian): the harness moves the
-    node's clock once a message, and building the bytes here costs a fraction
-    of converting a Python message in ``publish``.
+    The encapsulation header, then int32 sec and uint32 nanosec: the layout
+    that :func:`header_stamp_ns` reads.  The replay harness moves the node's
+    clock with these bytes once an input, without a Python message to convert.
+
+    Raises
+    ------
+    BagError
+        ``t_ns`` is negative or beyond builtin_interfaces/Time's int32 seconds.
     """
     if not 0 <= t_ns < 2**31 * NS:
         raise BagError(f"clock time {t_ns} ns is outside the int32 seconds of builtin_interfaces/Time")
     return _CDR_LE + struct.pack("<iI", t_ns // NS, t_ns % NS)
-
-
-_CDR_LE = b"\x00\x01\x00\x00"
 
 
 def _stamp(ns: int) -> Any:
