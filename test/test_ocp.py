@@ -162,7 +162,7 @@ def test_sqp_gives_up_after_its_qp_calls_and_ipopt_takes_over(furka):
         opt = SpeedOptimizer(horizon_steps=N, solver="sqp")
         sq = opt._sqp
         step = sq._step_eval
-        sq._step_eval = lambda: (calls.append(budget), step())[1]
+        sq._step_eval = lambda step=step, budget=budget: (calls.append(budget), step())[1]
         if budget is not None:
             sq.max_qp = budget
         sol = _solve(opt, x0, window, cfg)

@@ -25,13 +25,7 @@ from ms_speed_msgs_py.msg import PlannedProfile, PlannerStatus, SpeedCommand
 from ms_speed_planner.core.session import Command, Odometry, TickResult
 from ms_speed_planner.core.simulation import quaternion_from_yaw, yaw_from_quaternion
 from ms_speed_planner.interface import DIAGNOSTIC_NAME
-
-NS = 1_000_000_000
-
-
-def stamp_ns(stamp: Any) -> int:
-    """Return a builtin_interfaces/Time as integer nanoseconds."""
-    return int(stamp.sec) * NS + int(stamp.nanosec)
+from ms_speed_planner.io.messages import NS, stamp_ns
 
 
 def time_msg(ns: int) -> Time:

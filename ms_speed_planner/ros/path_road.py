@@ -19,7 +19,7 @@ from concurrent.futures import ProcessPoolExecutor
 from ms_speed_planner.config import PlannerConfig
 from ms_speed_planner.core.road import Road
 from ms_speed_planner.errors import RoadError
-from ms_speed_planner.ros.convert import path_points
+from ms_speed_planner.ros.convert import path_points, stamp_ns
 
 # ~80 bytes per PoseStamped: above ~3,000 poses a Path is built in the worker process
 HEAVY_PATH_BYTES = 256 * 1024
@@ -86,7 +86,7 @@ def build_path_road(raw: bytes, cfg: PlannerConfig, *, topic: str, odom_frame: s
     except Exception as exc:  # noqa: BLE001 - a foreign publisher's bytes
         return PathRoad(None, "", 0, 0, error=f"cannot deserialise the Path: {exc}")
     frame, n = msg.header.frame_id, len(msg.poses)
-    stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+    stamp = stamp_ns(msg.header.stamp)
     if n == 0:
         return PathRoad(None, frame, stamp, 0, error="the Path has no poses (empty path)")
     if odom_frame and frame != odom_frame:

@@ -24,7 +24,7 @@ from ms_speed_planner.config import PlannerConfig
 from ms_speed_planner.core.simulation import ClosedLoop
 from ms_speed_planner.errors import ReplayError
 from ms_speed_planner.io.bag import BagWriter
-from ms_speed_planner.io.messages import NS
+from ms_speed_planner.io.messages import NS, stamp_ns
 from ms_speed_planner.ros import convert
 from ms_speed_planner.ros.path_road import road_from_points
 from ms_speed_planner.ros.replay.inputs import Inputs
@@ -218,7 +218,7 @@ def convert_path_xy(msg: Any) -> np.ndarray:
 
 
 def _diag_active(msg: Any, after_ns: int) -> bool:
-    stamp = msg.header.stamp.sec * NS + msg.header.stamp.nanosec
+    stamp = stamp_ns(msg.header.stamp)
     if stamp < after_ns:
         return False
     for st in msg.status:

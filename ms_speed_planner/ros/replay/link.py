@@ -24,9 +24,9 @@ from ms_speed_planner import interface as iface
 from ms_speed_planner.errors import ReplayError
 from ms_speed_planner.io.bag import BagWriter
 from ms_speed_planner.io.messages import clock_cdr, header_stamp_ns
+from ms_speed_planner.io.messages import stamp_ns as time_ns  # answer() has a parameter stamp_ns
 from ms_speed_planner.ros.replay.process import NodeProcess
 
-NS = 1_000_000_000
 STOP_REQUESTED = threading.Event()
 """Set by Ctrl-C (SIGINT); every wait checks it and raises KeyboardInterrupt from a safe place."""
 PER_TICK = tuple(t.resolved for t in iface.PER_TICK_OUTPUTS)
@@ -174,7 +174,7 @@ class Link:
             self._plans_upto.append(plans + int(bool(msg.ticked and msg.solver_status)))
             self.statuses.append(msg)
         elif topic == iface.COMMAND.resolved:
-            stamp = msg.header.stamp.sec * NS + msg.header.stamp.nanosec
+            stamp = time_ns(msg.header.stamp)
             self.commands[stamp] = msg
             self._tick_index.setdefault(stamp, len(self.tick_stamps))
             self.tick_stamps.append(stamp)
@@ -182,7 +182,7 @@ class Link:
         elif topic == iface.DIAGNOSTICS_OUTPUT.resolved:
             self.diagnostics.append(msg)
         header = msg.header if hasattr(msg, "header") else None
-        stamp = header.stamp.sec * NS + header.stamp.nanosec if header is not None else self.clock_ns
+        stamp = time_ns(header.stamp) if header is not None else self.clock_ns
         self.writer.write(topic, stamp or self.clock_ns, data)
 
     def _flush_floats(self) -> None:
@@ -235,7 +235,7 @@ class Link:
         def status():
             for i in range(seen, len(self.statuses)):
                 msg = self.statuses[i]
-                if msg.input == kind and msg.header.stamp.sec * NS + msg.header.stamp.nanosec == stamp_ns:
+                if msg.input == kind and time_ns(msg.header.stamp) == stamp_ns:
                     return i + 1, msg
             return None
 
