@@ -8,6 +8,7 @@ import pytest
 from ms_speed_planner.config import G_MPS2, PlannerConfig
 from ms_speed_planner.core.cost import stage_weights, weights_from_config
 from ms_speed_planner.core.ocp import IX_A, IX_V, N_X, Limits, SpeedOptimizer
+from ms_speed_planner.core import planner
 from ms_speed_planner.core.planner import HorizonPlanner, limits_from_config
 from ms_speed_planner.core.rti import SqpSolver, TOL_PRIMAL
 from ms_speed_planner.core import sickness as ms
@@ -271,3 +272,36 @@ def test_iterations_cut_short_add_up_across_ticks(furka):
     assert sol.success, "2 iterations per tick never reached the plan"
     assert tick > 0  # the limit was binding: the first tick could not converge
     np.testing.assert_allclose(sol.v_mps, reference.v_mps, atol=1e-6)
+
+
+
+def test_ticks_within_a_step_keep_the_previous_nodes(furka, monkeypatch):
+    """At 10 Hz a tick starts a fraction of a step on: the nodes ahead stay, so the warm start lies on them."""
+    cfg = PlannerConfig(horizon_steps=N, solve_timeout_s=0.0, solver="sqp")
+    hp = HorizonPlanner(furka, cfg)
+    x0 = np.zeros(N_X)
+    x0[IX_V] = 12.0
+    _, _, sol = hp.solve(0.0, x0, cfg)
+    old, first = sol.s_m, 0.5 * 12.0
+
+    def nodes(s0):
+        ds, _, _, _ = hp.window(s0, 12.0, cfg)
+        return s0 + np.concatenate([[0.0], np.cumsum(ds)])
+
+    for s0 in (0.1 * first, 0.6 * first, old[1] - 0.11 * first):
+        np.testing.assert_array_equal(nodes(s0)[1:], old[1:])
+    # too close to the next node, at it (ideal tracking), or behind the last start: a new grid from s0
+    for s0 in (old[1] - 0.09 * first, old[1], -5.0):
+        got = nodes(s0)
+        assert got[1] - got[0] == pytest.approx(first)
+    # ideal tracking builds the same grids as with the rule switched off
+    runs = []
+    for share in (planner.KEEP_NODES_SHARE, np.inf):
+        monkeypatch.setattr(planner, "KEEP_NODES_SHARE", share)
+        hp, x, s, v = HorizonPlanner(furka, cfg), x0.copy(), 0.0, []
+        for _ in range(20):
+            ds, _, sol = hp.solve(s, x, cfg)
+            x, s = sol.states[1].copy(), s + float(ds[0])
+            v.append(sol.v_mps)
+        runs.append(np.array(v))
+    np.testing.assert_array_equal(runs[0], runs[1])

@@ -25,8 +25,8 @@ solver.  ``timeout_s=None`` means no wall-time limit, so that the result does
 not depend on the machine's load.
 
 A failed or timed-out solve never leaves the caller without a command:
-:meth:`SpeedOptimizer.solve` then returns the previous plan shifted by one
-step, or, when there is none that starts at the current state, a
+:meth:`SpeedOptimizer.solve` then returns the previous plan shifted to the
+new start, or, when there is none that starts at the current state, a
 jerk-limited deceleration (:func:`ms_speed_planner.core.vehicle.deceleration_profile`),
 with ``success=False`` and the solver's status in the result.  When the SQP
 was cut short by its limits, its last iterate is the next solve's start, so
@@ -323,10 +323,11 @@ class SpeedOptimizer:
             |curvature_1pm|); the planner gives the largest |rho| around the
             node, so that a bend shorter than a step is not missed.
         warm_shift : float
-            Where this horizon starts in the previous one, in steps: the warm
-            start reads the previous solution at stage k + warm_shift (1 for
+            Where this horizon starts in the previous one, in steps (1 for
             ideal tracking, which starts at the previous second node; the
-            node's 10 Hz ticks start a fraction of a step later).
+            node's 10 Hz ticks start a fraction of a step later).  The warm
+            start and the shifted fallback read the previous solution where
+            the new nodes fall on it, by arc length.
         weights : StageWeights
             Stage-cost weights (:func:`ms_speed_planner.core.cost.stage_weights`).
         limits : Limits
@@ -518,9 +519,7 @@ class SpeedOptimizer:
         if self._warm is not None:
             w = self._warm
             s_old = np.concatenate([[0.0], np.cumsum(w["ds"])])
-            start = float(np.interp(shift, np.arange(n + 1), s_old))
-            s_new = start + np.concatenate([[0.0], np.cumsum(ds_m)])
-            idx = np.interp(s_new, s_old, np.arange(n + 1.0))
+            idx, s_new = _node_index(s_old, shift, ds_m)
             table = _interp_rows(w["table"], idx)
             table[0, :N_X] = _internal(x0)
             beyond = s_new > s_old[-1]  # held nodes: no acceleration, no jerk
@@ -569,9 +568,9 @@ class SpeedOptimizer:
         last = self._last
         shifted = None
         if last is not None:
-            # previous plan read at stage k + shift, its last node repeated
+            # previous plan read where the new nodes fall on it, its last node repeated
             table = np.concatenate([_internal(last.states), np.r_[last.j_mps3, 0.0][:, None]], axis=1)
-            shifted = _interp_rows(table, np.clip(np.arange(n + 1) + shift, 0.0, n))
+            shifted = _interp_rows(table, _node_index(last.s_m, shift, ds_m)[0])
         if shifted is not None and abs(np.sqrt(shifted[0, IX_V]) - x0[IX_V]) <= SHIFT_SPEED_TOLERANCE_MPS:
             shifted[0, :N_X] = _internal(x0)
             sol = self._unpack(shifted.ravel()[: self._n_dec], rho, ds_m, False, status, "shifted", iters, elapsed)
@@ -593,6 +592,18 @@ def _internal(states: np.ndarray) -> np.ndarray:
     out = np.array(states, dtype=float)
     out[..., IX_V] = out[..., IX_V] ** 2
     return out
+
+
+def _node_index(s_old: np.ndarray, shift: float, ds_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return where the new nodes fall among the old ones (fractional indices) and their arc lengths on the old horizon.
+
+    The new horizon starts at the old one's stage ``shift``; beyond the old end
+    the index stays at the last node.
+    """
+    start = float(np.interp(shift, np.arange(s_old.size), s_old))
+    s_new = start + np.concatenate([[0.0], np.cumsum(ds_m)])
+    return np.interp(s_new, s_old, np.arange(float(s_old.size))), s_new
 
 
 def _interp_rows(table: np.ndarray, idx: np.ndarray) -> np.ndarray:

@@ -26,6 +26,10 @@ if TYPE_CHECKING:
 
 ENVELOPE_STEP_M = 5.0
 """Grid of the braking envelope [m]."""
+KEEP_NODES_SHARE = 0.1
+"""A tick that starts within the previous plan's first step keeps its nodes ahead while at least this share of
+the paper's first step (v0 * step_time_s) is left to the next one [1]; ``inf``: every tick builds a new grid.
+docs/science.md §2 and docs/performance.md ("The grid between nodes")."""
 STOP_DECEL_SHARE = 0.5
 """Share of a_max used by the braking envelope and the end-of-road stop [1]."""
 
@@ -125,7 +129,16 @@ class HorizonPlanner:
         ds for the whole horizon, a horizon that brakes hard (the stop at the
         end of the road, a hairpin) has steps of many seconds at low speed,
         which RK4 cannot integrate for the UniPG band-pass (poles at
-        -0.83 +/- 0.84j rad/s).  Beyond the end of the road the curvature is 0;
+        -0.83 +/- 0.84j rad/s).
+
+        **Decision:** a tick that starts within the previous plan's first step
+        (the node's 10 Hz ticks, four in five) keeps the previous nodes ahead,
+        and only its first step is shorter, down to :data:`KEEP_NODES_SHARE`
+        of v0 * step_time_s.  The problem then differs from the previous one
+        only by the start, and the warm start lies on the same nodes instead of
+        being interpolated between them.  Ideal tracking (``plan``, 2 Hz)
+        starts at the previous second node and builds a new grid every tick,
+        as before.  Beyond the end of the road the curvature is 0;
         :meth:`stop_envelope` bounds the speed, so the plan slows to v_min there.
         """
         self._update_envelope(config)
@@ -134,12 +147,13 @@ class HorizonPlanner:
         s = np.empty(n + 1)
         s[0] = s0_m
         prev = self._previous
-        for k in range(n):
-            if k == 0 or prev is None:
-                v = v0_mps
-            else:
-                v = float(np.interp(s[k], prev[0], prev[1]))
-            s[k + 1] = s[k] + self.step_time_s * max(v, v_floor)
+        if (prev is not None and prev[0][0] <= s0_m
+                < prev[0][1] - KEEP_NODES_SHARE * self.step_time_s * max(v0_mps, v_floor)):
+            s[1:] = prev[0][1:]
+        else:
+            for k in range(n):
+                v = v0_mps if k == 0 or prev is None else float(np.interp(s[k], prev[0], prev[1]))
+                s[k + 1] = s[k] + self.step_time_s * max(v, v_floor)
         ds = np.diff(s)
         rho, rho_bound = self.curvature_window(s)
         vmax = np.minimum(self.speed_bound(s, config), self.stop_envelope(s, config))
