@@ -320,3 +320,48 @@ def test_speed_command_and_status_cross_processes_with_every_field(tmp_path):
     assert _same(_as_dict(command), VALUES["SpeedCommand"]), _as_dict(command)
     assert _same(_as_dict(status), VALUES["PlannerStatus"]), _as_dict(status)
     assert math.isnan(status.remaining_m) and status.level == PlannerStatus.WARN
+
+
+@pytest.mark.parametrize("frame_id, points", [("map", 41), ("odom_frame", 7), ("", 0)])
+def test_plan_path_and_markers_bytes_equal_rclpys_serialisation(frame_id, points):
+    """The node publishes the plan's Path and markers as bytes it writes itself: rclpy's bytes, but for the padding."""
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Path as PathMsg
+    from rclpy.serialization import deserialize_message, serialize_message
+    from std_msgs.msg import ColorRGBA
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    rng = np.random.default_rng(points)
+    x, y, yaw = rng.uniform(-1e4, 1e4, points), rng.uniform(-1e4, 1e4, points), rng.uniform(-4, 4, points)
+    rgba = rng.uniform(0, 1, (points, 4))
+    stamp = 1_797_000_123_456_789_012
+    path = PathMsg()
+    path.header.stamp.sec, path.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+    path.header.frame_id = frame_id
+    for xi, yi, hi in zip(x, y, yaw):
+        pose = PoseStamped()
+        pose.header = path.header
+        pose.pose.position.x, pose.pose.position.y = float(xi), float(yi)
+        pose.pose.orientation.z, pose.pose.orientation.w = math.sin(0.5 * hi), math.cos(0.5 * hi)
+        path.poses.append(pose)
+    marker = Marker(ns="strip", id=3, type=Marker.LINE_STRIP, action=Marker.ADD)
+    marker.header = path.header
+    marker.scale.x = 0.6
+    marker.pose.orientation.w = 1.0
+    marker.points = [p.pose.position for p in path.poses]
+    marker.colors = [ColorRGBA(r=float(c[0]), g=float(c[1]), b=float(c[2]), a=float(c[3])) for c in rgba]
+    cases = [
+        (path, PathMsg, "nav_msgs/msg/Path",
+         M.path_cdr(stamp_ns=stamp, frame_id=frame_id, x_m=x, y_m=y, yaw_rad=yaw)),
+        (MarkerArray(markers=[marker]), MarkerArray, "visualization_msgs/msg/MarkerArray",
+         M.line_strip_markers_cdr(stamp_ns=stamp, frame_id=frame_id, ns="strip", marker_id=3, width_m=0.6,
+                                  x_m=x, y_m=y, rgba=rgba)),
+    ]
+    for msg, cls, msgtype, ours in cases:
+        data = serialize_message(msg)
+        mask = _data_mask(msgtype, M.deserialize(ours, msgtype))
+        assert len(ours) == len(data) == len(mask), msgtype
+        differ = [k for k in range(len(data)) if data[k] != ours[k] and mask[k]]
+        assert differ == [], f"{msgtype} differs at data bytes {differ}"
+        assert all(b == 0 for b, m in zip(ours, mask) if not m)
+        assert deserialize_message(ours, cls) == deserialize_message(data, cls)

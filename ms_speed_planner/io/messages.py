@@ -167,6 +167,100 @@ def clock_cdr(t_ns: int) -> bytes:
     return _CDR_LE + struct.pack("<iI", t_ns // NS, t_ns % NS)
 
 
+class _Cdr:
+    """
+    A little-endian plain-CDR writer (OMG CDR as Fast DDS writes it for ROS 2).
+
+    Every primitive is aligned to its own size, counted from the end of the
+    4-byte encapsulation header; strings are a uint32 length (with the NUL)
+    and the bytes; sequences a uint32 count and the elements.
+    """
+
+    def __init__(self) -> None:
+        self.buf = bytearray(_CDR_LE)
+
+    def align(self, size: int) -> None:
+        self.buf.extend(b"\x00" * (-(len(self.buf) - 4) % size))
+
+    def pack(self, fmt: str, *values: Any, size: int) -> None:
+        self.align(size)
+        self.buf.extend(struct.pack("<" + fmt, *values))
+
+    def string(self, text: str) -> None:
+        data = text.encode()
+        self.pack("I", len(data) + 1, size=4)
+        self.buf.extend(data + b"\x00")
+
+    def header(self, stamp_ns: int, frame_id: str) -> None:
+        self.pack("iI", stamp_ns // NS, stamp_ns % NS, size=4)
+        self.string(frame_id)
+
+    def doubles(self, values: np.ndarray) -> None:
+        """A run of float64 values (a struct of doubles, or a sequence's elements after its count)."""
+        data = np.ascontiguousarray(values, dtype="<f8")
+        if data.size:   # an empty sequence has no element to align
+            self.align(8)
+            self.buf.extend(data.tobytes())
+
+
+def path_cdr(*, stamp_ns: int, frame_id: str, x_m: np.ndarray, y_m: np.ndarray, yaw_rad: np.ndarray) -> bytes:
+    """
+    Return the CDR bytes of a nav_msgs/Path: one PoseStamped per point, all with the Path's header.
+
+    Byte for byte what rclpy's ``serialize_message`` gives for the same
+    message (``test_msgs.py``), without building one PoseStamped object a
+    point (0.5 ms for a 41-node plan, against about 0.05 ms here).
+    """
+    x, y, yaw = (np.atleast_1d(np.asarray(a, dtype=float)) for a in (x_m, y_m, yaw_rad))
+    poses = np.zeros((x.size, 7))
+    poses[:, 0], poses[:, 1] = x, y
+    poses[:, 5], poses[:, 6] = np.sin(0.5 * yaw), np.cos(0.5 * yaw)
+    w = _Cdr()
+    w.header(stamp_ns, frame_id)
+    w.pack("I", x.size, size=4)
+    for row in poses:
+        w.header(stamp_ns, frame_id)
+        w.doubles(row)
+    return bytes(w.buf)
+
+
+def line_strip_markers_cdr(*, stamp_ns: int, frame_id: str, ns: str, marker_id: int, width_m: float,
+                           x_m: np.ndarray, y_m: np.ndarray, rgba: np.ndarray) -> bytes:
+    """
+    Return the CDR bytes of a visualization_msgs/MarkerArray of one LINE_STRIP marker (ADD).
+
+    Points (x, y, 0) with one colour per point (``rgba``: shape (n, 4), 0-1);
+    identity pose, every other field at its default.  Byte for byte what
+    rclpy's ``serialize_message`` gives (``test_msgs.py``).
+    """
+    x, y = np.atleast_1d(np.asarray(x_m, dtype=float)), np.atleast_1d(np.asarray(y_m, dtype=float))
+    rgba = np.asarray(rgba, dtype="<f4").reshape(x.size, 4)
+    w = _Cdr()
+    w.pack("I", 1, size=4)                     # one marker
+    w.header(stamp_ns, frame_id)
+    w.string(ns)
+    w.pack("iii", marker_id, 4, 0, size=4)     # id, LINE_STRIP, ADD
+    w.doubles(np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, width_m, 0.0, 0.0]))  # pose, scale
+    w.pack("ffff", 0.0, 0.0, 0.0, 0.0, size=4)  # color
+    w.pack("iI", 0, 0, size=4)                 # lifetime
+    w.pack("?", False, size=1)                 # frame_locked
+    w.pack("I", x.size, size=4)
+    w.doubles(np.column_stack([x, y, np.zeros_like(x)]).ravel())
+    w.pack("I", x.size, size=4)
+    w.buf.extend(rgba.tobytes())
+    w.string("")                               # texture_resource
+    w.header(0, "")                            # texture: sensor_msgs/CompressedImage
+    w.string("")
+    w.pack("I", 0, size=4)
+    w.pack("I", 0, size=4)                     # uv_coordinates
+    w.string("")                               # text
+    w.string("")                               # mesh_resource
+    w.string("")                               # mesh_file: filename and data
+    w.pack("I", 0, size=4)
+    w.pack("?", False, size=1)                 # mesh_use_embedded_materials
+    return bytes(w.buf)
+
+
 def _stamp(ns: int) -> Any:
     t = typestore().types["builtin_interfaces/msg/Time"]
     return t(sec=int(ns // NS), nanosec=int(ns % NS))

@@ -1,7 +1,7 @@
 """
 Messages to and from the planner's domain types, and the parameter descriptors.
 
-rclpy message objects only; nothing here knows about a node.
+rclpy message objects, and CDR bytes for the plan's Path and markers; nothing here knows about a node.
 """
 
 from __future__ import annotations
@@ -14,17 +14,15 @@ from typing import Any
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry as OdometryMsg
 from nav_msgs.msg import Path
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
-from std_msgs.msg import ColorRGBA
-from visualization_msgs.msg import Marker, MarkerArray
 
 from ms_speed_msgs_py.msg import PlannedProfile, PlannerStatus, SpeedCommand
 from ms_speed_planner.core.session import Command, Odometry, TickResult
 from ms_speed_planner.core.simulation import quaternion_from_yaw, yaw_from_quaternion
 from ms_speed_planner.interface import DIAGNOSTIC_NAME
+from ms_speed_planner.io import messages
 from ms_speed_planner.io.messages import NS, stamp_ns
 
 
@@ -117,33 +115,24 @@ def profile_msg(result: TickResult, *, frame_id: str, cost: str) -> PlannedProfi
 
 
 def plan_path_and_markers(result: TickResult, road: Any, *, frame_id: str, v_max_mps: float
-                          ) -> tuple[Path, MarkerArray]:
-    """Return the plan's poses as a nav_msgs/Path and as a line strip coloured by speed (blue slow, red v_max)."""
+                          ) -> tuple[bytes, bytes]:
+    """
+    Return the CDR bytes of the plan as a nav_msgs/Path and as a line strip coloured by speed.
+
+    The colour runs from blue (slow) to red (v_max).  Bytes, for
+    ``Publisher.publish``: building the messages as objects cost 0.66 ms a
+    tick and their serialisation 0.3 ms more (docs/performance.md).
+    """
     sol = result.plan
     s_on_road = np.clip(result.plan_s0_m + sol.s_m, 0.0, road.length_m)
-    x, y = road.position(s_on_road)
-    heading = road.heading(s_on_road)
-    path = Path()
-    path.header.stamp = time_msg(result.stamp_ns)
-    path.header.frame_id = frame_id
-    for xi, yi, hi in zip(np.atleast_1d(x), np.atleast_1d(y), np.atleast_1d(heading)):
-        pose = PoseStamped()
-        pose.header = path.header
-        pose.pose.position.x, pose.pose.position.y = float(xi), float(yi)
-        o = pose.pose.orientation
-        o.x, o.y, o.z, o.w = quaternion_from_yaw(float(hi))
-        path.poses.append(pose)
-    marker = Marker()
-    marker.header = path.header
-    marker.ns, marker.id = "planned_speed", 0
-    marker.type, marker.action = Marker.LINE_STRIP, Marker.ADD
-    marker.scale.x = 0.6
-    marker.pose.orientation.w = 1.0
-    marker.points = [p.pose.position for p in path.poses]
-    for v in sol.v_mps:
-        f = float(np.clip(v / v_max_mps, 0.0, 1.0))
-        marker.colors.append(ColorRGBA(r=f, g=0.2, b=1.0 - f, a=1.0))
-    return path, MarkerArray(markers=[marker])
+    x, y = (np.atleast_1d(c) for c in road.position(s_on_road))
+    heading = np.atleast_1d(road.heading(s_on_road))
+    f = np.clip(np.asarray(sol.v_mps, dtype=float) / v_max_mps, 0.0, 1.0)
+    rgba = np.column_stack([f, np.full_like(f, 0.2), 1.0 - f, np.ones_like(f)])
+    path = messages.path_cdr(stamp_ns=result.stamp_ns, frame_id=frame_id, x_m=x, y_m=y, yaw_rad=heading)
+    markers = messages.line_strip_markers_cdr(stamp_ns=result.stamp_ns, frame_id=frame_id, ns="planned_speed",
+                                              marker_id=0, width_m=0.6, x_m=x, y_m=y, rgba=rgba)
+    return path, markers
 
 
 def diagnostic_array(*, stamp: Time, level: int, message: str, hardware_id: str, values: dict) -> DiagnosticArray:

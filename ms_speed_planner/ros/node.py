@@ -439,7 +439,7 @@ class SpeedPlannerNode(LifecycleNode):
             self._pub_command.publish(convert.command_msg(command, frame))
         if command is not None and result.plan is not None:
             self._pub_profile.publish(convert.profile_msg(result, frame_id=frame, cost=cfg.cost))
-            # the Path and the markers are for viewers, and the dearest messages to build (0.5 ms a tick)
+            # the Path and the markers are for viewers: built as CDR bytes, and only while someone listens
             if self._pub_path.get_subscription_count() or self._pub_markers.get_subscription_count():
                 path, markers = convert.plan_path_and_markers(result, session.road, frame_id=frame,
                                                               v_max_mps=cfg.v_max_mps)
