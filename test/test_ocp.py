@@ -305,3 +305,23 @@ def test_ticks_within_a_step_keep_the_previous_nodes(furka, monkeypatch):
             v.append(sol.v_mps)
         runs.append(np.array(v))
     np.testing.assert_array_equal(runs[0], runs[1])
+
+
+def test_sqp_converges_itself_when_cruising_at_the_speed_bound(routes):
+    """At v_max on a motorway the merit function alone stalled the SQP near the solution (IPOPT took over)."""
+    road = routes.road("a16_e_baiano_avellino").slice(0.0, 3000.0)
+    cfg = PlannerConfig(solve_timeout_s=0.0, solver="sqp")
+    hp = HorizonPlanner(road, cfg)
+    x = np.zeros(N_X)
+    x[IX_V] = cfg.v_min_mps
+    s, used = 0.0, []
+    for _ in range(400):   # 10 Hz, each tick 0.1 s on along the plan, as the node
+        ds, _, sol = hp.solve(s, x, cfg)
+        assert sol.success, sol.status
+        used.append(sol.solver_used)
+        frac = min(0.1 / float(sol.t_s[1]), 1.0)
+        x = sol.states[0] + frac * (sol.states[1] - sol.states[0])
+        s += frac * float(ds[0])
+    assert x[IX_V] > 0.99 * cfg.v_max_mps   # the last ticks cruise at the bound
+    late = [k for k, u in enumerate(used) if u != "sqp" and k >= 10]   # the start from v_min may need IPOPT
+    assert late == [], f"IPOPT took over at ticks {late}"

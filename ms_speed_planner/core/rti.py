@@ -472,29 +472,42 @@ class SqpSolver:
                 status = f"Maximum_Iterations_Exceeded (SQP, {self.max_qp} QP calls)"
                 break
             d = self.o_d
-            # L1 merit line search (penalty above the QP's multipliers)
+            # L1 merit line search (penalty above the QP's multipliers), with two exceptions near a solution
+            # where the merit alone stalls (Maratos effect; docs/performance.md, "The line search near a
+            # solution"): at a feasible point a step that is no descent for the merit (it corrects the
+            # multipliers and moves along the constraints) is taken whole, and while both points are
+            # feasible, sufficient decrease of f is enough (as IPOPT's filter line search does there:
+            # Waechter & Biegler, Math. Program. 106, 2006).
             f0, viol = float(self.o_f[0]), float(self.o_viol[0])
             nu_pen = max(nu_pen, 1.1 * float(np.max(np.abs(self.o_lam_a), initial=0.0)))
             phi0 = f0 + nu_pen * viol
-            dphi = float(self.o_gd[0]) - nu_pen * viol
+            gd = float(self.o_gd[0])
+            dphi = gd - nu_pen * viol
             alpha = 1.0
-            for _ in range(12):
+            accepted = dphi >= 0.0 and self.o_primal[0] <= TOL_PRIMAL
+            zt = np.clip(z + d, lbz, ubz)
+            for _ in range(0 if accepted else 12):
                 zt = np.clip(z + alpha * d, lbz, ubz)
                 self._write_stages(zt, self.m_X, self.m_j, self.m_s)
                 self._merit_eval()
-                if (self._merit_buf.ret() == 0
-                        and self.m_f[0] + nu_pen * self.m_v[0] <= phi0 + 1e-4 * alpha * min(dphi, 0.0)
-                        + 1e-12 * abs(phi0)):
+                f, v = float(self.m_f[0]), float(self.m_v[0])
+                if self._merit_buf.ret() == 0 and (
+                        f + nu_pen * v <= phi0 + 1e-4 * alpha * min(dphi, 0.0) + 1e-12 * abs(phi0)
+                        or (viol <= TOL_PRIMAL and v <= TOL_PRIMAL
+                            and f <= f0 + 1e-4 * alpha * min(gd, 0.0) + 1e-12 * abs(f0))):
+                    accepted = True
                     break
                 alpha *= 0.5
-            else:
+            if not accepted:
                 status = f"line search failed (SQP iteration {it})"
                 break
             if _DEBUG:
                 print(f"     alpha {alpha} nu {nu_pen:.2e} reg {self.b_reg[0]} |d| {np.max(np.abs(d)):.2e} "
                       f"curv {self.o_curv[0]:.2e} at {int(np.argmax(np.abs(d)))}")
             z = zt
-            self.b_lam_g += alpha * (self.o_lam_a - self.b_lam_g)
-            self.b_lam_z += alpha * (self.o_lam_x - self.b_lam_z)
+            # the QP's multipliers whole, whatever the primal step: cut by alpha, they converged by a few
+            # per cent an iteration once the primal had (stationarity 1e-3 after 6 iterations)
+            self.b_lam_g[:] = self.o_lam_a
+            self.b_lam_z[:] = self.o_lam_x
         return {"x": z, "lam_g": self.b_lam_g.copy(), "lam_x": self.b_lam_z.copy(), "ok": ok, "status": status,
                 "iterations": it}
