@@ -27,7 +27,7 @@ import pytest
 
 from conftest import ROOT
 from ms_speed_planner.io import messages as M
-from rosutil import Peer, ros_domain
+from rosutil import Peer, path_msg, ros_domain
 
 pytestmark = pytest.mark.ros
 
@@ -325,7 +325,7 @@ def test_speed_command_and_status_cross_processes_with_every_field(tmp_path):
 @pytest.mark.parametrize("frame_id, points", [("map", 41), ("odom_frame", 7), ("", 0)])
 def test_plan_path_and_markers_bytes_equal_rclpys_serialisation(frame_id, points):
     """The node publishes the plan's Path and markers as bytes it writes itself: rclpy's bytes, but for the padding."""
-    from geometry_msgs.msg import PoseStamped
+    from builtin_interfaces.msg import Time
     from nav_msgs.msg import Path as PathMsg
     from rclpy.serialization import deserialize_message, serialize_message
     from std_msgs.msg import ColorRGBA
@@ -335,15 +335,8 @@ def test_plan_path_and_markers_bytes_equal_rclpys_serialisation(frame_id, points
     x, y, yaw = rng.uniform(-1e4, 1e4, points), rng.uniform(-1e4, 1e4, points), rng.uniform(-4, 4, points)
     rgba = rng.uniform(0, 1, (points, 4))
     stamp = 1_797_000_123_456_789_012
-    path = PathMsg()
-    path.header.stamp.sec, path.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
-    path.header.frame_id = frame_id
-    for xi, yi, hi in zip(x, y, yaw):
-        pose = PoseStamped()
-        pose.header = path.header
-        pose.pose.position.x, pose.pose.position.y = float(xi), float(yi)
-        pose.pose.orientation.z, pose.pose.orientation.w = math.sin(0.5 * hi), math.cos(0.5 * hi)
-        path.poses.append(pose)
+    sec, nanosec = divmod(stamp, 1_000_000_000)
+    path = path_msg(x, y, yaw, frame_id=frame_id, stamp=Time(sec=sec, nanosec=nanosec))
     marker = Marker(ns="strip", id=3, type=Marker.LINE_STRIP, action=Marker.ADD)
     marker.header = path.header
     marker.scale.x = 0.6

@@ -487,7 +487,8 @@ class SqpSolver:
             accepted = dphi >= 0.0 and self.o_primal[0] <= TOL_PRIMAL
             zt = np.clip(z + d, lbz, ubz)
             for _ in range(0 if accepted else 12):
-                zt = np.clip(z + alpha * d, lbz, ubz)
+                if alpha < 1.0:
+                    zt = np.clip(z + alpha * d, lbz, ubz)
                 self._write_stages(zt, self.m_X, self.m_j, self.m_s)
                 self._merit_eval()
                 f, v = float(self.m_f[0]), float(self.m_v[0])

@@ -208,8 +208,8 @@ def path_cdr(*, stamp_ns: int, frame_id: str, x_m: np.ndarray, y_m: np.ndarray, 
     Return the CDR bytes of a nav_msgs/Path: one PoseStamped per point, all with the Path's header.
 
     Byte for byte what rclpy's ``serialize_message`` gives for the same
-    message (``test_msgs.py``), without building one PoseStamped object a
-    point (0.5 ms for a 41-node plan, against about 0.05 ms here).
+    message but for the padding (``test_msgs.py``), without one PoseStamped
+    object a point (:func:`ms_speed_planner.ros.convert.plan_path_and_markers`).
     """
     x, y, yaw = (np.atleast_1d(np.asarray(a, dtype=float)) for a in (x_m, y_m, yaw_rad))
     poses = np.zeros((x.size, 7))
@@ -231,7 +231,7 @@ def line_strip_markers_cdr(*, stamp_ns: int, frame_id: str, ns: str, marker_id: 
 
     Points (x, y, 0) with one colour per point (``rgba``: shape (n, 4), 0-1);
     identity pose, every other field at its default.  Byte for byte what
-    rclpy's ``serialize_message`` gives (``test_msgs.py``).
+    rclpy's ``serialize_message`` gives but for the padding (``test_msgs.py``).
     """
     x, y = np.atleast_1d(np.asarray(x_m, dtype=float)), np.atleast_1d(np.asarray(y_m, dtype=float))
     rgba = np.asarray(rgba, dtype="<f4").reshape(x.size, 4)

@@ -120,8 +120,9 @@ def plan_path_and_markers(result: TickResult, road: Any, *, frame_id: str, v_max
     Return the CDR bytes of the plan as a nav_msgs/Path and as a line strip coloured by speed.
 
     The colour runs from blue (slow) to red (v_max).  Bytes, for
-    ``Publisher.publish``: building the messages as objects cost 0.66 ms a
-    tick and their serialisation 0.3 ms more (docs/performance.md).
+    ``Publisher.publish``: for a 41-node plan, building the two messages as
+    objects took 0.66 ms and rclpy's serialisation of them 0.3 ms more,
+    against 0.13 ms for this, road lookups included (docs/performance.md).
     """
     sol = result.plan
     s_on_road = np.clip(result.plan_s0_m + sol.s_m, 0.0, road.length_m)
