@@ -21,11 +21,16 @@ both bounded by iterations only (``solve_timeout_s = 0``).  Compared:
 
 The criteria: objective within 0.5 %, max MSI within 0.1 percentage point,
 travel time within 0.5 %.
+
+``--reference-tol 1e-7`` tightens the reference's IPOPT tolerances (the
+solver under test keeps the package's): how far the reference itself moves
+with its own accuracy shows what a closed loop's sensitivity allows.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
@@ -34,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from ms_speed_planner.config import load_config
+from ms_speed_planner.core import ocp
 from ms_speed_planner.core.cost import stage_cost, weight_parameter, weights_from_config
 from ms_speed_planner.core.simulation import plan_route
 from ms_speed_planner.io.road_files import load_road
@@ -56,6 +62,18 @@ def run_config(run: str):
 
 END_EXCLUDED_M = 500.0
 """The final approach left out of ``objective`` [m] (see the module docstring)."""
+
+
+@contextlib.contextmanager
+def reference_tolerance(tol: float | None):
+    """IPOPT's tolerances set from ``tol`` for the solvers built inside (none: the package's)."""
+    saved = dict(ocp.IPOPT_TOLERANCES)
+    if tol is not None:
+        ocp.IPOPT_TOLERANCES.update(tol=tol, constr_viol_tol=tol / 10.0, acceptable_tol=tol * 10.0)
+    try:
+        yield
+    finally:
+        ocp.IPOPT_TOLERANCES.update(saved)
 
 
 def objective(plan, cfg, end_m: float | None = None) -> float:
@@ -118,6 +136,9 @@ def main() -> int:
     parser.add_argument("--runs", default=",".join(RUNS))
     parser.add_argument("--solver", default="sqp")
     parser.add_argument("--out", default=str(ROOT / "bench" / "results_quality.json"))
+    parser.add_argument("--reference-tol", type=float, default=None,
+                        help="IPOPT's tol for the reference only (constr_viol_tol a tenth, acceptable_tol ten times "
+                             "it; default the package's 1e-5)")
     parser.add_argument("--per-tick", type=int, default=0,
                         help="instead of whole roads: this many identical problems from each of 3 starts per run")
     args = parser.parse_args()
@@ -144,7 +165,8 @@ def main() -> int:
             row = {}
             for solver in ("ipopt", args.solver):
                 t0 = time.perf_counter()
-                plan = plan_route(road, cfg.replace(solver=solver))
+                with reference_tolerance(args.reference_tol if solver == "ipopt" else None):
+                    plan = plan_route(road, cfg.replace(solver=solver))
                 row[solver] = {"objective": objective(plan, cfg, road.length_m - END_EXCLUDED_M),
                                "objective_full": objective(plan, cfg), "msi_max_pct": plan.evaluation.msi_max_pct,
                                "travel_time_s": plan.travel_time_s, "ticks": plan.ticks,
@@ -155,6 +177,8 @@ def main() -> int:
             row["msi_max_pt"] = abs(new["msi_max_pct"] - ref["msi_max_pct"])
             row["travel_time_rel"] = abs(new["travel_time_s"] - ref["travel_time_s"]) / ref["travel_time_s"]
             row["pass"] = all(row[k] <= v for k, v in LIMITS.items())
+            if args.reference_tol is not None:
+                row["reference_tol"] = args.reference_tol
             results["runs"][f"{key}/{run}"] = row
             print(f"{key} {run}: objective {row['objective_rel'] * 100:.3f} % "
                   f"(whole road {row['objective_full_rel'] * 100:.3f} %), msi {row['msi_max_pt']:.3f} pt, "

@@ -177,6 +177,29 @@ def test_sqp_gives_up_after_its_qp_calls_and_ipopt_takes_over(furka):
             np.testing.assert_allclose(sol.v_mps, v_sqp, atol=1e-3)
 
 
+def test_after_the_sqp_ipopt_tries_the_exact_problem_when_the_relaxed_one_fails(furka, monkeypatch):
+    """IPOPT after a failed SQP starts with the slack free; when that fails, the exact problem is tried."""
+    cfg = PlannerConfig(horizon_steps=N, solve_timeout_s=0.0, solver="sqp")
+    x0 = np.zeros(N_X)
+    x0[IX_V] = 12.0
+    window = HorizonPlanner(furka, cfg).window(0.0, 12.0, cfg)
+    opt = SpeedOptimizer(horizon_steps=N, solver="sqp")
+    opt._sqp.max_qp = 1  # the SQP gives up after one QP
+    call, slack_ub = opt._call, []
+
+    def relaxed_fails(args, max_iter, deadline):
+        slack_ub.append(float(args["ubx"][-1]))
+        if len(slack_ub) == 1:
+            return None, "Maximum_Iterations_Exceeded", False, max_iter
+        return call(args, max_iter, deadline)
+
+    monkeypatch.setattr(opt, "_call", relaxed_fails)
+    sol = _solve(opt, x0, window, cfg)
+    assert slack_ub == [np.inf, 0.0]
+    assert sol.success and sol.solver_used == "ipopt", sol.status
+    assert "retried with the exact acceleration bound" in sol.status
+
+
 def test_no_wall_time_limit_gives_the_same_result_twice(furka):
     cfg = PlannerConfig(horizon_steps=N, solve_timeout_s=0.0, solver="sqp")
     runs = []
@@ -276,7 +299,8 @@ def test_iterations_cut_short_add_up_across_ticks(furka):
 
 
 def test_ticks_within_a_step_keep_the_previous_nodes(furka, monkeypatch):
-    """At 10 Hz a tick starts a fraction of a step on: the nodes ahead stay, so the warm start lies on them."""
+    """With the rule on, a 10 Hz tick a fraction of a step on keeps the nodes ahead, so the warm start lies on them."""
+    monkeypatch.setattr(planner, "KEEP_NODES_SHARE", 0.1)
     cfg = PlannerConfig(horizon_steps=N, solve_timeout_s=0.0, solver="sqp")
     hp = HorizonPlanner(furka, cfg)
     x0 = np.zeros(N_X)
@@ -296,7 +320,7 @@ def test_ticks_within_a_step_keep_the_previous_nodes(furka, monkeypatch):
         assert got[1] - got[0] == pytest.approx(first)
     # ideal tracking builds the same grids as with the rule switched off
     runs = []
-    for share in (planner.KEEP_NODES_SHARE, np.inf):
+    for share in (0.1, np.inf):
         monkeypatch.setattr(planner, "KEEP_NODES_SHARE", share)
         hp, x, s, v = HorizonPlanner(furka, cfg), x0.copy(), 0.0, []
         for _ in range(20):
@@ -307,8 +331,9 @@ def test_ticks_within_a_step_keep_the_previous_nodes(furka, monkeypatch):
     np.testing.assert_array_equal(runs[0], runs[1])
 
 
-def test_sqp_converges_itself_when_cruising_at_the_speed_bound(routes):
+def test_sqp_converges_itself_when_cruising_at_the_speed_bound(routes, monkeypatch):
     """At v_max on a motorway the merit function alone stalled the SQP near the solution (IPOPT took over)."""
+    monkeypatch.setattr(planner, "KEEP_NODES_SHARE", 0.1)  # the kept nodes, where the stalls were found
     road = routes.road("a16_e_baiano_avellino").slice(0.0, 3000.0)
     cfg = PlannerConfig(solve_timeout_s=0.0, solver="sqp")
     hp = HorizonPlanner(road, cfg)

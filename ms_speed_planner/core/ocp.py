@@ -62,6 +62,8 @@ SOLVERS = ("sqp", "ipopt")
 """Solver names: the SQP with HPIPM (IPOPT when it does not converge), and IPOPT alone (the reference)."""
 IPOPT_ITER_CAP = 10**6
 """IPOPT's own max_iter; the per-solve limit is applied by the iteration callback."""
+IPOPT_TOLERANCES = {"tol": 1e-5, "constr_viol_tol": 1e-6, "acceptable_tol": 1e-4}
+"""IPOPT's tolerances, read when a solver is built (``bench/quality_check.py --reference-tol`` tightens them)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -283,10 +285,10 @@ class SpeedOptimizer:
         cols.append(N_X)
         self._g_row, self._g_col = np.array(rows), np.array(cols)
         self._limiter = _Limiter(int(nlp["x"].numel()), self._n_g, int(params_vec.numel()))
-        opts = {"iteration_callback": self._limiter, "error_on_fail": False,"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+        opts = {"iteration_callback": self._limiter, "error_on_fail": False, "ipopt.print_level": 0, "print_time": False,
+                "ipopt.sb": "yes",
                 # tol 1e-5 with a tight constraint tolerance: a third of the iterations of 1e-6
-                "ipopt.tol": 1e-5, "ipopt.constr_viol_tol": 1e-6,
-                "ipopt.acceptable_tol": 1e-4, "ipopt.acceptable_iter": 5,
+                **{f"ipopt.{k}": v for k, v in IPOPT_TOLERANCES.items()}, "ipopt.acceptable_iter": 5,
                 "ipopt.mu_strategy": "adaptive", "ipopt.warm_start_init_point": "yes",
                 "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6,
                 "ipopt.mu_init": 1e-3, "ipopt.linear_solver": "mumps",
@@ -423,7 +425,8 @@ class SpeedOptimizer:
         """
         IPOPT on the exact problem, then, if that fails and time is left, with the slack free.
 
-        ``relaxed_only`` (after a failed SQP, whose problem has the slacks): the slack is free at once.
+        ``relaxed_only`` (after a failed SQP, whose problem has the slacks): the slack is free at once,
+        and the exact problem is the second try.
         """
         n_dec = self._n_dec
         args = dict(x0=np.r_[guess["table"].ravel()[:n_dec], 0.0], p=p, lbx=lbx, ubx=np.r_[ubx[:-1], 0.0],
@@ -431,14 +434,18 @@ class SpeedOptimizer:
         if guess.get("lam_g") is not None:
             args.update(lam_x0=np.r_[guess["lam_x"].ravel()[:n_dec], 0.0], lam_g0=guess["lam_g"])
         # first with the slack fixed at 0 (the exact problem, fastest); only when that fails, and time is
-        # left, again with the slack free (feasible whenever the grid moved under a plan that rode the bound)
+        # left, again with the slack free (feasible whenever the grid moved under a plan that rode the bound).
+        # After the SQP the other way round: there IPOPT with its one slack can stall where the exact
+        # problem converges (a Splugen tick: 194 iterations against 61; docs/performance.md)
+        exact_ubx = args["ubx"]
         if relaxed_only:
             args["ubx"] = ubx
         res, status, ok, iters = self._call(args, max_iter, deadline)
-        if not ok and not relaxed_only and (timeout_s is None or time.perf_counter() - t0 < 0.5 * timeout_s):
-            args["ubx"] = ubx
+        if not ok and (timeout_s is None or time.perf_counter() - t0 < 0.5 * timeout_s):
+            args["ubx"] = exact_ubx if relaxed_only else ubx
             res, status2, ok, iters2 = self._call(args, max_iter, deadline)
-            status, iters = f"{status2} (retried with a relaxable acceleration bound after {status})", iters + iters2
+            retry = "the exact acceleration bound" if relaxed_only else "a relaxable acceleration bound"
+            status, iters = f"{status2} (retried with {retry} after {status})", iters + iters2
         if not ok:
             return None, status, iters
         z = np.asarray(res["x"]).ravel()

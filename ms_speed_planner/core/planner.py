@@ -26,10 +26,11 @@ if TYPE_CHECKING:
 
 ENVELOPE_STEP_M = 5.0
 """Grid of the braking envelope [m]."""
-KEEP_NODES_SHARE = 0.1
+KEEP_NODES_SHARE = float("inf")
 """A tick that starts within the previous plan's first step keeps its nodes ahead while at least this share of
-the paper's first step (v0 * step_time_s) is left to the next one [1]; ``inf``: every tick builds a new grid.
-docs/science.md §2 and docs/performance.md ("The grid between nodes")."""
+the paper's first step (v0 * step_time_s) is left to the next one [1]; ``inf`` (the default): every tick builds a
+new grid.  0.1 makes a replay's loop faster but the live node's latency tail longer: docs/science.md §2 and
+docs/performance.md ("The grid between nodes")."""
 STOP_DECEL_SHARE = 0.5
 """Share of a_max used by the braking envelope and the end-of-road stop [1]."""
 
@@ -131,14 +132,12 @@ class HorizonPlanner:
         which RK4 cannot integrate for the UniPG band-pass (poles at
         -0.83 +/- 0.84j rad/s).
 
-        **Decision:** a tick that starts within the previous plan's first step
-        (the node's 10 Hz ticks, four in five) keeps the previous nodes ahead,
-        and only its first step is shorter, down to :data:`KEEP_NODES_SHARE`
-        of v0 * step_time_s.  The problem then differs from the previous one
-        only by the start, and the warm start lies on the same nodes instead of
-        being interpolated between them.  Ideal tracking (``plan``, 2 Hz)
-        starts at the previous second node and builds a new grid every tick,
-        as before.  Beyond the end of the road the curvature is 0;
+        With a finite :data:`KEEP_NODES_SHARE` (off by default), a tick that
+        starts within the previous plan's first step (the node's 10 Hz ticks,
+        four in five) keeps the previous nodes ahead, and only its first step
+        is shorter, down to that share of v0 * step_time_s.  Ideal tracking
+        (``plan``, 2 Hz) starts at the previous second node and builds a new
+        grid every tick either way.  Beyond the end of the road the curvature is 0;
         :meth:`stop_envelope` bounds the speed, so the plan slows to v_min there.
         """
         self._update_envelope(config)
