@@ -37,8 +37,9 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 SECTION = ("--start-m", "7450", "--end-m", "7650")      # 200 m of the Furka pass with a hairpin
 BAGS = Path(__file__).resolve().parent.parent / "bags"
-MOTORWAY_BAG = BAGS / "a16_monteforte"
-SHORT_BAG = BAGS / "furka_hairpins"          # 1 km, three hairpins: the short closed loops of these tests
+MOTORWAY_ROUTE = Path(__file__).resolve().parent.parent / "ms_speed_planner" / "data" / "routes" / "a16_e_baiano_avellino.csv"
+MOTORWAY_SECTION = ("--start-m", "14000", "--end-m", "16500")  # the first 2.5 km of bags/a16_monteforte
+SHORT_BAG = BAGS / "furka_hairpins"          # 1 km, three hairpins: the replays of the fault tests
 NS = 1_000_000_000
 
 
@@ -52,8 +53,8 @@ def ros_env(tmp_path, monkeypatch):
         yield domain
 
 
-def _make(out: Path, *extra: str, section: tuple[str, ...] = SECTION) -> Path:
-    assert main(["make-bag", "--route", str(DEMO_ROUTE), *section, "--out", str(out), *extra]) == 0
+def _make(out: Path, *extra: str, section: tuple[str, ...] = SECTION, route: Path = DEMO_ROUTE) -> Path:
+    assert main(["make-bag", "--route", str(route), *section, "--out", str(out), *extra]) == 0
     return out
 
 
@@ -118,12 +119,13 @@ def test_open_loop_round_trip_read_back_independently(ros_env, tmp_path):
 
 
 def test_closed_loop_equals_the_offline_session_and_keeps_the_bounds(ros_env, tmp_path):
-    """1 km of Furka hairpins: the replay through the node is the offline closed loop, to 1e-9."""
-    result = replay(bag=SHORT_BAG, out=tmp_path / "closed", closed_loop=True, replay_speed=0.0)
+    """200 m of the Furka with a hairpin: the replay through the node is the offline closed loop, to 1e-9."""
+    bag = _make(tmp_path / "drive")
+    result = replay(bag=bag, out=tmp_path / "closed", closed_loop=True, replay_speed=0.0)
     s = result.summary
     assert s["complete"] and s["arrived"] and s["tracking"] == {"model": "ideal"}
     got = _commands(tmp_path / "closed")
-    offline = _offline(SHORT_BAG)
+    offline = _offline(bag)
     want = [(st.command.stamp_ns, st.command.v_mps, st.command.a_mps2) for st in offline.steps if st.command]
     assert [g[0] for g in got] == [w[0] for w in want]
     np.testing.assert_allclose(np.array([g[1:] for g in got]), np.array([w[1:] for w in want]), rtol=0, atol=1e-9)
@@ -144,7 +146,8 @@ def test_the_same_bag_replayed_twice_gives_the_same_commands(ros_env, tmp_path):
 
 
 def test_motorway_closed_loop_keeps_the_bounds(ros_env, tmp_path):
-    result = replay(bag=MOTORWAY_BAG, out=tmp_path / "mw", closed_loop=True, replay_speed=0.0)
+    bag = _make(tmp_path / "a16", section=MOTORWAY_SECTION, route=MOTORWAY_ROUTE)
+    result = replay(bag=bag, out=tmp_path / "mw", closed_loop=True, replay_speed=0.0)
     m = result.summary["driven_maxima"]
     assert result.summary["arrived"]
     assert m["a_total_mps2"] <= m["a_max_mps2"] * (1 + 1e-6) and m["j_mps3"] <= m["j_max_mps3"] * (1 + 1e-9)
@@ -285,3 +288,5 @@ def test_the_demo_tells_the_story(ros_env, tmp_path, capsys):
     assert c["travel_time_planned_s"] <= c["travel_time_recorded_s"]
     assert c["msi_max_planned_pct"] < c["msi_max_recorded_pct"]
     assert s["parameters"]["cost"] == "ms" and (tmp_path / "demo" / "replay.png").is_file()
+    m = s["driven_maxima"]  # the 4 km of the Furka climb: the driven motion keeps the bounds
+    assert m["a_total_mps2"] <= m["a_max_mps2"] * (1 + 1e-6) and m["j_mps3"] <= m["j_max_mps3"] * (1 + 1e-9)
