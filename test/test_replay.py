@@ -28,6 +28,7 @@ from ms_speed_planner.errors import BagError, ReplayError
 from ms_speed_planner.io import bag as B
 from ms_speed_planner.io import messages as M
 from ms_speed_planner.io.bag import read_odometry, read_paths
+from ms_speed_planner.io.road_files import BUNDLED_ROUTES_DIR
 from ms_speed_planner.ros.path_road import road_from_points
 from ms_speed_planner.ros.replay import REPLAY_OVERRIDES, replay
 from ms_speed_planner.tools.cli import DEMO_ROUTE, main
@@ -37,7 +38,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 SECTION = ("--start-m", "7450", "--end-m", "7650")      # 200 m of the Furka pass with a hairpin
 BAGS = Path(__file__).resolve().parent.parent / "bags"
-MOTORWAY_ROUTE = Path(__file__).resolve().parent.parent / "ms_speed_planner" / "data" / "routes" / "a16_e_baiano_avellino.csv"
+MOTORWAY_ROUTE = BUNDLED_ROUTES_DIR / "a16_e_baiano_avellino.csv"
 MOTORWAY_SECTION = ("--start-m", "14000", "--end-m", "16500")  # the first 2.5 km of bags/a16_monteforte
 SHORT_BAG = BAGS / "furka_hairpins"          # 1 km, three hairpins: the replays of the fault tests
 NS = 1_000_000_000
@@ -69,6 +70,11 @@ def _decode_all(mcap_file: Path) -> dict[str, list]:
         for schema, channel, message, msg in reader.iter_decoded_messages():
             out.setdefault(channel.topic, []).append((schema.name, message.log_time, msg))
     return out
+
+
+def _assert_within_bounds(m: dict) -> None:
+    """A summary's driven maxima keep |a| <= a_max and |j| <= j_max."""
+    assert m["a_total_mps2"] <= m["a_max_mps2"] * (1 + 1e-6) and m["j_mps3"] <= m["j_max_mps3"] * (1 + 1e-9)
 
 
 def _no_staging(parent: Path) -> bool:
@@ -133,7 +139,7 @@ def test_closed_loop_equals_the_offline_session_and_keeps_the_bounds(ros_env, tm
     print(f"demo closed loop: {s['travel_time_s']:.1f} s, max MSI {s['msi_max_pct']:.3f} %, driven |a| max "
           f"{m['a_total_mps2']:.4f}, |j| max {m['j_mps3']:.4f}; {s['replay']['speed_sim_s_per_wall_s']:.2f} x real "
           f"time")
-    assert m["a_total_mps2"] <= m["a_max_mps2"] * (1 + 1e-6) and m["j_mps3"] <= m["j_max_mps3"] * (1 + 1e-9)
+    _assert_within_bounds(m)
     assert offline.max_a_total_mps2 == pytest.approx(m["a_total_mps2"], abs=1e-12)
 
 
@@ -150,7 +156,7 @@ def test_motorway_closed_loop_keeps_the_bounds(ros_env, tmp_path):
     result = replay(bag=bag, out=tmp_path / "mw", closed_loop=True, replay_speed=0.0)
     m = result.summary["driven_maxima"]
     assert result.summary["arrived"]
-    assert m["a_total_mps2"] <= m["a_max_mps2"] * (1 + 1e-6) and m["j_mps3"] <= m["j_max_mps3"] * (1 + 1e-9)
+    _assert_within_bounds(m)
 
 
 def test_bad_inputs_fail_cleanly_and_nan_odometry_is_reported(ros_env, tmp_path, capsys):
@@ -289,4 +295,4 @@ def test_the_demo_tells_the_story(ros_env, tmp_path, capsys):
     assert c["msi_max_planned_pct"] < c["msi_max_recorded_pct"]
     assert s["parameters"]["cost"] == "ms" and (tmp_path / "demo" / "replay.png").is_file()
     m = s["driven_maxima"]  # the 4 km of the Furka climb: the driven motion keeps the bounds
-    assert m["a_total_mps2"] <= m["a_max_mps2"] * (1 + 1e-6) and m["j_mps3"] <= m["j_max_mps3"] * (1 + 1e-9)
+    _assert_within_bounds(m)
