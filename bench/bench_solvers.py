@@ -41,6 +41,7 @@ from bench_ocp import OptiBaseline  # noqa: E402
 
 from ms_speed_planner.config import load_config  # noqa: E402
 from ms_speed_planner.core.cost import weights_from_config  # noqa: E402
+from ms_speed_planner.core import rti  # noqa: E402
 from ms_speed_planner.core.ocp import IX_V, N_X, SpeedOptimizer  # noqa: E402
 from ms_speed_planner.core.planner import HorizonPlanner, limits_from_config, sickness_params  # noqa: E402
 from ms_speed_planner.core.simulation import plan_route  # noqa: E402
@@ -57,19 +58,23 @@ NODE_DT_S = 0.1
 def stats_ms(values_s) -> dict:
     ms_ = np.asarray(values_s) * 1e3
     return {"median": float(np.median(ms_)), "p95": float(np.percentile(ms_, 95)),
-            "p99": float(np.percentile(ms_, 99)), "max": float(np.max(ms_)), "n": int(ms_.size)}
+            "p99": float(np.percentile(ms_, 99)), "max": float(np.max(ms_)), "n": int(ms_.size),
+            "total": float(np.sum(ms_))}
 
 
 def run_loop(road, cfg, solver: str, rate_hz: float, ticks: int, ref: OptiBaseline | None, ref_ticks: int,
-             shadow: str | None = None) -> dict:
+             shadow: str | None = None, hessians: tuple | None = None) -> dict:
     """
     Drive one receding horizon; return timings, counts and the reference's timings on the same problems.
 
     ``shadow``: another solver (its own optimizer and warm start) solves every problem too, interleaved with
     the driving solver and the reference, so that the three see the same load (``--interleaved``).
+    ``hessians``: the SQP's sequence of QP Hessians (default :data:`rti.QP_HESSIANS`; ``--hessians``).
     """
     cfg = cfg.replace(solver=solver)
     hp = HorizonPlanner(road, cfg)
+    if hessians is not None and hp.optimizer._sqp is not None:
+        hp.optimizer._sqp.hessians = hessians
     other = None if shadow is None else SpeedOptimizer(horizon_steps=cfg.horizon_steps, solver=shadow,
                                                         sickness=sickness_params(cfg))
     shadow_times, shadow_fb = [], collections.Counter()
@@ -140,21 +145,27 @@ def main() -> int:
     parser.add_argument("--interleaved", type=int, default=0,
                         help="instead: this many ticks per case, sqp driving, ipopt and the reference solving every "
                              "same problem in turn (the fairest ratios on a loaded machine)")
+    parser.add_argument("--hessians", choices=("convexified", "identity"), default="convexified",
+                        help="the SQP's QP Hessians after an exact one fails: convexified first (the default), or "
+                             "only multiples of the identity added (the sequence before 2026-12-20), for A/B runs")
     parser.add_argument("--out", default=str(ROOT / "bench" / "results_solvers.json"))
     args = parser.parse_args()
+    hessians = rti.IDENTITY_ONLY if args.hessians == "identity" else None
     if args.quick:
         args.motorway_ticks = args.pass_ticks = args.pass_ticks_10hz = 300
         args.no_route = True
     cfg = load_config(overrides={"solve_timeout_s": 0.0})
     results = {"machine": f"{platform.machine()} cores={os.cpu_count()} load={os.getloadavg()[0]:.1f}",
-               "config": {"cost": cfg.cost, "c_ms": cfg.c_ms, "horizon_steps": cfg.horizon_steps},
+               "config": {"cost": cfg.cost, "c_ms": cfg.c_ms, "horizon_steps": cfg.horizon_steps,
+                          "hessians": args.hessians},
                "cases": []}
     if args.interleaved:
         for name in args.roads.split(","):
             road = load_road(ROUTES / f"{name}.csv")
             for rate in (float(r) for r in args.rates.split(",")):
                 ref = OptiBaseline(cfg.horizon_steps, sickness_params(cfg), expand=True)
-                r = run_loop(road, cfg, "sqp", rate, args.interleaved, ref, args.interleaved, shadow="ipopt")
+                r = run_loop(road, cfg, "sqp", rate, args.interleaved, ref, args.interleaved, shadow="ipopt",
+                             hessians=hessians)
                 case = {"road": name, "kind": "motorway" if name in MOTORWAYS else "pass", "rate_hz": rate,
                         "sqp": r, "reference": r.pop("reference"), "ipopt": r.pop("shadow")}
                 ref_med = case["reference"]["median"]
@@ -178,7 +189,8 @@ def main() -> int:
             case = {"road": name, "kind": "motorway" if name in MOTORWAYS else "pass", "rate_hz": rate}
             ref = OptiBaseline(cfg.horizon_steps, sickness_params(cfg), expand=True)
             for solver in args.solvers.split(","):
-                r = run_loop(road, cfg, solver, rate, ticks, ref if solver == "sqp" else None, args.ref_ticks)
+                r = run_loop(road, cfg, solver, rate, ticks, ref if solver == "sqp" else None, args.ref_ticks,
+                             hessians=hessians)
                 case[solver] = r
                 if "reference" in r:
                     case["reference"] = r.pop("reference")

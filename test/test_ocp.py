@@ -350,3 +350,100 @@ def test_sqp_converges_itself_when_cruising_at_the_speed_bound(routes, monkeypat
     assert x[IX_V] > 0.99 * cfg.v_max_mps   # the last ticks cruise at the bound
     late = [k for k, u in enumerate(used) if u != "sqp" and k >= 10]   # the start from v_min may need IPOPT
     assert late == [], f"IPOPT took over at ticks {late}"
+
+
+def _linearised(furka, *, v0_mps: float = 12.0):
+    """
+    An SQP solver linearised at the warm start of a Furka hairpin problem, with multipliers.
+
+    The problem is solved once, then again with a budget of 0 QPs, which stops the SQP at its first
+    linearisation.
+    """
+    cfg = PlannerConfig(horizon_steps=N, solve_timeout_s=0.0, solver="sqp")
+    x0 = np.zeros(N_X)
+    x0[IX_V] = v0_mps
+    window = HorizonPlanner(furka, cfg).window(0.0, v0_mps, cfg)
+    opt = SpeedOptimizer(horizon_steps=N, solver="sqp")
+    assert _solve(opt, x0, window, cfg).success
+    opt._sqp.max_qp = 0
+    _solve(opt, x0, window, cfg, max_iter=1)
+    return opt._sqp
+
+
+def _dense(sp, nz) -> np.ndarray:
+    import casadi as ca
+
+    return np.array(ca.DM(sp, nz))
+
+
+def _on_the_dynamics(sq, rng) -> np.ndarray:
+    """A random step d that satisfies the linearised dynamics (jerks and slacks free, states rolled forward)."""
+    J = _dense(sq.Jsp, sq.o_jnz)
+    d = np.zeros(sq.nz)
+    d[sq.ij] = rng.normal(size=sq.ij.size)
+    d[sq.isg] = rng.uniform(size=sq.isg.size)
+    for k in range(sq.n):  # gap_k = g + J d = 0 with the -I of x_{k+1} not yet counted (d[x_{k+1}] is 0)
+        d[sq.ix[k]] = sq.o_g[sq.rg[k]] + J[sq.rg[k]] @ d
+    return d
+
+
+def test_convexified_qp_is_the_exact_one_on_the_dynamics(furka):
+    # Without projection (floor -inf) the convexification only moves curvature between stages through the
+    # linearised dynamics: on every step that satisfies them, the QP's objective changes by one constant.
+    sq = _linearised(furka)
+    assert sq._convexify(-np.inf, 1e-6) == 0
+    H, Hc = _dense(sq.Hsp, sq.o_hnz), _dense(sq.Hsp, sq.c_hnz)
+    assert not np.allclose(H, Hc)
+    rng = np.random.default_rng(3)
+    shifts = []
+    for _ in range(4):
+        d = _on_the_dynamics(sq, rng)
+        gap = sq.o_g[sq.rg] + (_dense(sq.Jsp, sq.o_jnz) @ d)[sq.rg]
+        assert np.max(np.abs(gap)) < 1e-9
+        q = 0.5 * d @ H @ d + sq.o_grad @ d
+        qc = 0.5 * d @ Hc @ d + sq.c_grad @ d
+        shifts.append(qc - q)
+    assert np.ptp(shifts) < 1e-7 * max(1.0, np.max(np.abs(shifts)))
+
+
+def test_convexified_stage_blocks_are_positive_definite(furka):
+    sq = _linearised(furka)
+    H = _dense(sq.Hsp, sq.o_hnz)
+    from ms_speed_planner.core.rti import CONVEX_DELTA, CONVEX_FLOOR, N_XS, QP_TOL
+
+    projected = sq._convexify(CONVEX_FLOOR, CONVEX_DELTA)
+    Hc = _dense(sq.Hsp, sq.c_hnz)
+    exact_min, convex_min = [], []
+    for k in range(sq.n + 1):
+        cols = sq.col[k, : N_XS + 1]
+        cols = cols[cols >= 0]  # states and jerk (the slack has no curvature)
+        exact_min.append(np.linalg.eigvalsh(H[np.ix_(cols, cols)]).min())
+        convex_min.append(np.linalg.eigvalsh(Hc[np.ix_(cols, cols)]).min())
+    # a hairpin with its multipliers: every stage block but the first is indefinite, the reduced Hessian is not
+    assert max(exact_min[1:]) < 0.0 and projected == 0
+    assert min(convex_min) > 0.0
+    sq._cstep_eval()
+    assert sq._cstep_buf.ret() == 0 and sq.o_qpres[0] <= QP_TOL and sq.o_curv[0] > 0.0
+
+
+def test_convexified_qp_gives_the_exact_step_and_multipliers_of_a_convex_qp(furka):
+    # Made convex by a large multiple of the identity, the QP is solved once as it is and once convexified
+    # without projection: the same step, and the convexified gap multipliers turned back into the exact ones.
+    from ms_speed_planner.core.rti import QP_TOL
+
+    sq = _linearised(furka)
+    diag = np.array([sq._hpos[k, a, a] for k in range(sq.n + 1) for a in range(sq._hpos.shape[1])
+                     if sq._hpos[k, a, a] >= 0])
+    sq.o_hnz[diag] += 10.0
+    sq.b_reg[0] = 0.0
+    sq._step_eval()
+    assert sq._step_buf.ret() == 0 and sq.o_qpres[0] <= QP_TOL
+    d, lam, lam_x = sq.o_d.copy(), sq.o_lam_a.copy(), sq.o_lam_x.copy()
+    assert sq._convexify(-np.inf, 1e-6) == 0
+    sq._cstep_eval()
+    assert sq._cstep_buf.ret() == 0 and sq.o_qpres[0] <= QP_TOL
+    assert np.max(np.abs(sq.o_lam_a[sq.rg] - lam[sq.rg])) > 1e-3  # the convexified QP's own multipliers differ
+    sq._unconvexify_duals()
+    np.testing.assert_allclose(sq.o_d, d, atol=1e-6)
+    np.testing.assert_allclose(sq.o_lam_a, lam, atol=1e-5 * max(1.0, np.max(np.abs(lam))))
+    np.testing.assert_allclose(sq.o_lam_x, lam_x, atol=1e-5 * max(1.0, np.max(np.abs(lam_x))))

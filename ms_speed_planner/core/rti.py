@@ -17,7 +17,8 @@ slacks are 0 and the solution is the exact one.
 
 Each iteration linearises the problem at the current point (exact Hessian of
 the Lagrangian), solves one QP with HPIPM and takes a step on the L1 merit
-function.  A point is accepted when it satisfies the first-order conditions
+function.  When HPIPM fails on that QP or returns a saddle point, the QP is
+convexified stage by stage (:meth:`SqpSolver._convexify`) and solved again.  A point is accepted when it satisfies the first-order conditions
 (primal infeasibility and stationarity within :data:`TOL_PRIMAL` and
 :data:`TOL_STATIONARITY`).  Warm-started from the previous plan, one QP per
 tick usually suffices (a real-time iteration whose step was checked).  When
@@ -63,8 +64,22 @@ SQP_MAX_ITER = 6
 """Iterations of one SQP solve before it gives up (the caller then runs IPOPT)."""
 SQP_MAX_QP = 8
 """QP calls of one SQP solve, regularisation retries included, before it gives up (docs/performance.md)."""
-REGULARISATION = (0.0, 1e-6, 1e-4, 1e-2, 1.0)
-"""Multiples of the identity added to the Hessian, in turn, while HPIPM fails on the QP (indefinite Hessian)."""
+CONVEXIFIED = None
+"""Marks the convexified Hessian (:meth:`SqpSolver._convexify`) in :data:`QP_HESSIANS`."""
+QP_HESSIANS = (0.0, CONVEXIFIED, 1e-2, 1.0)
+"""
+Hessians of the QP, tried in turn while HPIPM fails or returns a saddle point.
+
+A number is a multiple of the identity added to the exact Hessian (0.0: the
+exact one); :data:`CONVEXIFIED` is the convexified one.  The next iteration
+starts one entry lower.
+"""
+IDENTITY_ONLY = (0.0, 1e-6, 1e-4, 1e-2, 1.0)
+"""The sequence before the convexification (2026-12-20), for A/B runs (``bench_solvers.py --hessians identity``)."""
+CONVEX_FLOOR = 1e-4
+"""Smallest curvature of a stage block whose jerk the convexification finds not positive (its eigenvalues are raised to it)."""
+CONVEX_DELTA = 1e-6
+"""Curvature each stage keeps on its states in the convexification (delta I; 1e-4 sent twice as many ticks to IPOPT)."""
 REG_WEIGHT = np.ones(N_XS + 2)
 """Weight of the regularisation per stage variable (x, j, sigma); tried: controls only, b scaled down (docs/performance.md)."""
 HPIPM_OPTIONS = {"mode": "speed", "iter_max": 50}
@@ -199,12 +214,15 @@ class SqpSolver:
     ----------
     max_qp : int
         QP calls a solve may make (default :data:`SQP_MAX_QP`).
+    hessians : tuple
+        The QP's Hessians tried in turn (default :data:`QP_HESSIANS`).
     """
 
     def __init__(self, n: int, params: ms.SicknessParams, slack_weight: float, *, compile: bool = True,
                  hpipm_options: dict | None = None) -> None:
         self.n = n
         self.max_qp = SQP_MAX_QP
+        self.hessians = QP_HESSIANS
         full, fg = stage_functions(params, slack_weight)
         self.backend = "virtual machine"
         if compile:
@@ -247,7 +265,7 @@ class SqpSolver:
         # QP sparsity: Hessian block-diagonal per stage; Jacobian of the gaps (with -I on x_{k+1}) and bounds.
         # Sources index the column-major vec() of the mapped stage outputs: gc (10, n+1), jx (8, 10(n+1)),
         # ga (10, n+1), hs (10, 10(n+1)).
-        hr, hc, hsrc = [], [], []
+        hr, hc, hsrc, hkab = [], [], [], []
         for k in range(n + 1):
             for a in range(ns):
                 for b_ in range(ns):
@@ -255,10 +273,16 @@ class SqpSolver:
                         hr.append(self.col[k, a])
                         hc.append(self.col[k, b_])
                         hsrc.append((k * ns + b_) * ns + a)
+                        hkab.append((k, a, b_))
         self.Hsp = ca.Sparsity.triplet(self.nz, self.nz, hr, hc)
-        hsrc = np.array(hsrc)[self._ccs_order(hr, hc, self.Hsp)]
+        order = self._ccs_order(hr, hc, self.Hsp)
+        hsrc = np.array(hsrc)[order]
+        # position in the Hessian's nonzeros of entry (a, b) of stage k's block (-1: not a variable)
+        self._hpos = np.full((n + 1, ns, ns), -1)
+        hk, ha, hb = np.array(hkab)[order].T
+        self._hpos[hk, ha, hb] = np.arange(len(order))
         n_jx = N_XS * ns * (n + 1)
-        jr, jc, jsrc = [], [], []  # jsrc == -1: the -I of x_{k+1}
+        jr, jc, jsrc, jkia = [], [], [], []  # jsrc == -1: the -I of x_{k+1}
         for k in range(n):
             for i in range(N_XS):
                 for a in range(ns):
@@ -266,16 +290,24 @@ class SqpSolver:
                         jr.append(self.rg[k, i])
                         jc.append(self.col[k, a])
                         jsrc.append((k * ns + a) * N_XS + i)
+                        jkia.append((k, i, a))
                 jr.append(self.rg[k, i])
                 jc.append(self.col[k + 1, i])
                 jsrc.append(-1)
+                jkia.append((-1, 0, 0))
         for k in range(1, n + 1):  # acc_k depends on b_k, a_k, sigma_k
             for a in (IX_B, IX_A, N_XS + 1):
                 jr.append(self.ra[k - 1])
                 jc.append(self.col[k, a])
                 jsrc.append(n_jx + k * ns + a)
         self.Jsp = ca.Sparsity.triplet(self.ng, self.nz, jr, jc)
-        jsrc = np.array(jsrc)[self._ccs_order(jr, jc, self.Jsp)]
+        order = self._ccs_order(jr, jc, self.Jsp)
+        jsrc = np.array(jsrc)[order]
+        # position in the Jacobian's nonzeros of d gap_k[i] / d (stage k variable a)
+        self._jpos = np.full((n, N_XS, ns), -1)
+        jk, ji, ja = np.array(jkia + [(-1, 0, 0)] * (len(jr) - len(jkia)))[order].T
+        dyn = jk >= 0
+        self._jpos[jk[dyn], ji[dyn], ja[dyn]] = np.nonzero(dyn)[0]
         valid = self.col >= 0
         gsrc = np.empty(self.nz, int)
         gsrc[self.col[valid]] = (np.arange(n + 1)[:, None] * ns + np.arange(ns)[None, :])[valid]
@@ -348,6 +380,17 @@ class SqpSolver:
         self._step_buf, self._step_eval = self._bind(self._step, [
             self.o_g, self.o_grad, self.o_jnz, self.o_hnz, self.b_dlb, self.b_dub, self.b_reg],
             [self.o_gd, self.o_qpres, self.o_d, self.o_lam_a, self.o_lam_x, self.o_curv])
+        # the convexified QP (:meth:`_convexify`): its Hessian and gradient, the step function bound to them
+        self.c_hnz, self.c_grad, self.c_reg = np.zeros(self.Hsp.nnz()), np.zeros(self.nz), np.zeros(1)
+        self._cstep_buf, self._cstep_eval = self._bind(self._step, [
+            self.o_g, self.c_grad, self.o_jnz, self.c_hnz, self.b_dlb, self.b_dub, self.c_reg],
+            [self.o_gd, self.o_qpres, self.o_d, self.o_lam_a, self.o_lam_x, self.o_curv])
+        self._moved = np.zeros((n + 1, N_XS, N_XS))  # curvature moved from stage k's states to stage k-1
+        self._wvars = [np.array([N_XS])] + [np.arange(N_XS + 1)] * (n - 1) + [np.arange(N_XS)]
+        wv = np.arange(N_XS + 1)  # stage variables x, j (the slack has no curvature)
+        self._hpos_w = self._hpos[:, wv[:, None], wv[None, :]]  # (n+1, 9, 9), -1: no variable
+        self._jpos_w = self._jpos[:, :, wv]  # (n, 8, 9)
+        self._col_w = np.where(self.col[:, wv] >= 0, self.col[:, wv], self.nz)  # (n+1, 9); nz: no variable
         self.m_X, self.m_j, self.m_s = np.zeros(N_XS * (n + 1)), np.zeros(n + 1), np.zeros(n + 1)
         self.m_f, self.m_v = np.zeros(1), np.zeros(1)
         self._merit_buf, self._merit_eval = self._bind(self._merit, [
@@ -362,6 +405,66 @@ class SqpSolver:
         for i, b in enumerate(res):
             buf.set_res(i, memoryview(b))
         return buf, evaluate
+
+    def _convexify(self, floor: float, delta: float) -> int:
+        """
+        Write a convexified QP (Hessian and gradient) into ``c_hnz`` and ``c_grad``; return the blocks projected.
+
+        Verschueren, Zanon, Quirynen and Diehl, "A sparsity preserving
+        convexification procedure for indefinite quadratic programs arising in
+        direct optimal control", SIAM J. Optim. 27 (2017), Algorithm 6 (as in
+        acados' CONVEXIFY): a backward sweep moves each stage's state curvature
+        beyond what its jerk needs (S R^-1 S' + delta I) onto the previous
+        stage through the linearised dynamics.  That rewrites the QP without
+        changing it on the dynamics, so its solution is the same, and leaves
+        every stage block positive definite whenever the reduced Hessian is;
+        where the jerk's curvature R falls below ``floor``, the stage block's
+        eigenvalues are raised to ``floor`` (the only change to the problem).
+        The slacks have no curvature and are left out.  :meth:`_unconvexify_duals`
+        gives the gap multipliers of the original QP back.
+        """
+        n = self.n
+        nzh = self.Hsp.nnz()
+        hnz = np.append(self.o_hnz, 0.0)  # position -1 (no variable) reads 0
+        w_all = hnz[self._hpos_w]  # (n+1, 9, 9): stage blocks over (x, j)
+        ba_all = np.append(self.o_jnz, 0.0)[self._jpos_w]  # (n, 8, 9): d gap_k / d (x_k, j_k)
+        gap = self.o_g[self.rg]  # (n, 8)
+        dgrad = np.zeros((n + 1, N_XS + 1))
+        eye = delta * np.eye(N_XS)
+        moved = w_all[n, :N_XS, :N_XS] - eye
+        w_all[n, :N_XS, :N_XS] = eye
+        self._moved[n] = moved
+        projected = 0
+        for k in range(n - 1, -1, -1):
+            ba = ba_all[k]
+            mba = moved @ ba
+            w = w_all[k]
+            w += ba.T @ mba
+            dgrad[k] = gap[k] @ mba
+            if w[N_XS, N_XS] < floor:
+                v = self._wvars[k]
+                lam, vec = np.linalg.eigh(w[np.ix_(v, v)])
+                w[np.ix_(v, v)] = (vec * np.maximum(lam, floor)) @ vec.T
+                projected += 1
+            if k > 0:
+                s_ = w[N_XS, :N_XS]
+                kept = np.outer(s_, s_ / w[N_XS, N_XS]) + eye
+                moved = w[:N_XS, :N_XS] - kept
+                w[:N_XS, :N_XS] = kept
+                self._moved[k] = moved
+        out = np.zeros(nzh + 1)
+        out[self._hpos_w] = w_all
+        self.c_hnz[:] = out[:nzh]
+        grad = np.append(self.o_grad, 0.0)
+        np.add.at(grad, self._col_w, dgrad)
+        self.c_grad[:] = grad[:-1]
+        return projected
+
+    def _unconvexify_duals(self) -> None:
+        """Turn the convexified QP's gap multipliers (in ``o_lam_a``) into those of the original QP."""
+        d = self.o_d
+        dx = d[self.ix]  # (n, 8): x_{k+1}
+        self.o_lam_a[self.rg] += np.einsum("kij,kj->ki", self._moved[1:], dx)
 
     def _kind_of(self, cols: np.ndarray) -> np.ndarray:
         """Index (0..N_XS+1: state, jerk, slack) of each z column within its stage."""
@@ -453,16 +556,24 @@ class SqpSolver:
             it += 1
             self.b_dlb[:] = lbz - z
             self.b_dub[:] = ubz - z
-            # exact Hessian first; while HPIPM fails or returns a saddle point, a regularised one
-            for reg in REGULARISATION[level:]:
-                self.b_reg[0] = reg
+            # exact Hessian first; while HPIPM fails or returns a saddle point, a convexified or regularised one
+            convexified = False
+            for i_h, reg in enumerate(self.hessians[level:], start=level):
                 n_qp += 1
                 if n_qp > self.max_qp:
                     break
-                self._step_eval()
-                if (self._step_buf.ret() == 0 and np.isfinite(self.o_qpres[0]) and self.o_qpres[0] <= QP_TOL
+                if reg is CONVEXIFIED:
+                    self._convexify(CONVEX_FLOOR, CONVEX_DELTA)
+                    self._cstep_eval()
+                    ret = self._cstep_buf.ret()
+                else:
+                    self.b_reg[0] = reg
+                    self._step_eval()
+                    ret = self._step_buf.ret()
+                if (ret == 0 and np.isfinite(self.o_qpres[0]) and self.o_qpres[0] <= QP_TOL
                         and self.o_curv[0] >= 0.0):
-                    level = max(REGULARISATION.index(reg) - 1, 0)  # the next iteration starts one level lower
+                    level = max(i_h - 1, 0)  # the next iteration starts one level lower
+                    convexified = reg is CONVEXIFIED
                     break
             else:
                 status = f"QP failed (residual {self.o_qpres[0]:.1e}, SQP iteration {it})"
@@ -478,6 +589,9 @@ class SqpSolver:
             # multipliers and moves along the constraints) is taken whole, and while both points are
             # feasible, sufficient decrease of f is enough (as IPOPT's filter line search does there:
             # Waechter & Biegler, Math. Program. 106, 2006).
+            if convexified:
+                self._unconvexify_duals()
+                self.o_gd[0] = self.o_grad @ d
             f0, viol = float(self.o_f[0]), float(self.o_viol[0])
             nu_pen = max(nu_pen, 1.1 * float(np.max(np.abs(self.o_lam_a), initial=0.0)))
             phi0 = f0 + nu_pen * viol
@@ -503,7 +617,7 @@ class SqpSolver:
                 status = f"line search failed (SQP iteration {it})"
                 break
             if _DEBUG:
-                print(f"     alpha {alpha} nu {nu_pen:.2e} reg {self.b_reg[0]} |d| {np.max(np.abs(d)):.2e} "
+                print(f"     alpha {alpha} nu {nu_pen:.2e} reg {'cvx' if convexified else self.b_reg[0]} |d| {np.max(np.abs(d)):.2e} "
                       f"curv {self.o_curv[0]:.2e} at {int(np.argmax(np.abs(d)))}")
             z = zt
             # the QP's multipliers whole, whatever the primal step: cut by alpha, they converged by a few
