@@ -4,8 +4,8 @@ Where the SQP's time goes in a closed loop: solves by outcome, QPs, IPOPT takeov
 Runs the in-process closed loop of a bag (:func:`bench_replay.offline`, the
 replay's configuration: 10 Hz, iterations only) with timers around the SQP
 (:meth:`ms_speed_planner.core.rti.SqpSolver.solve`), its QP step (HPIPM and
-the check of its solution, one CasADi call), its linearisation and line
-search evaluations, and IPOPT.  Reported: the time of the solves that
+the check of its solution, one CasADi call; the convexified QP's apart), the
+convexification, its linearisation and line search evaluations, and IPOPT.  Reported: the time of the solves that
 converged in 1-2 iterations, in 3-6, and of those that gave up (IPOPT then
 takes over), the number of QP calls per solve (regularisation retries
 included) and the mean time of each evaluation.
@@ -51,13 +51,24 @@ def instrument() -> tuple[list, list, dict, Counter]:
         init(self, *args, **kwargs)
         self._lin_eval = timed(self._lin_eval, "linearisation")
         self._step_eval = timed(self._step_eval, "qp")
+        self._cstep_eval = timed(self._cstep_eval, "qp_convexified")
         self._merit_eval = timed(self._merit_eval, "line_search")
+        convexify = self._convexify
+
+        def convexify_timed(*a):
+            t0 = time.perf_counter()
+            r = convexify(*a)
+            eval_time["convexify"] += time.perf_counter() - t0
+            eval_calls["convexify"] += 1
+            return r
+        self._convexify = convexify_timed
 
     def solve_timed(self, **kwargs):
-        qp_before = eval_calls["qp"]
+        qp_before = eval_calls["qp"] + eval_calls["qp_convexified"]
         t0 = time.perf_counter()
         res = solve(self, **kwargs)
-        solves.append((time.perf_counter() - t0, res["iterations"], res["ok"], eval_calls["qp"] - qp_before))
+        solves.append((time.perf_counter() - t0, res["iterations"], res["ok"],
+                       eval_calls["qp"] + eval_calls["qp_convexified"] - qp_before))
         return res
 
     def ipopt_timed(self, *args, **kwargs):

@@ -82,8 +82,8 @@ CONVEX_DELTA = 1e-6
 """Curvature each stage keeps on its states in the convexification (delta I; 1e-4 sent twice as many ticks to IPOPT)."""
 REG_WEIGHT = np.ones(N_XS + 2)
 """Weight of the regularisation per stage variable (x, j, sigma); tried: controls only, b scaled down (docs/performance.md)."""
-HPIPM_OPTIONS = {"mode": "speed", "iter_max": 50}
-"""HPIPM's options (docs/performance.md)."""
+HPIPM_OPTIONS = {"mode": "speed", "iter_max": 50, "mu0": 1e3, "res_m_max": 1e-6}
+"""HPIPM's options: its initial barrier and complementarity tolerance cut its iterations by 43-48 % on passes (docs/performance.md)."""
 COMPILE_TIMEOUT_S = 120.0
 
 _compile_lock = threading.Lock()
