@@ -139,6 +139,10 @@ def main() -> int:
     parser.add_argument("--reference-tol", type=float, default=None,
                         help="IPOPT's tol for the reference only (constr_viol_tol a tenth, acceptable_tol ten times "
                              "it; default the package's 1e-5)")
+    parser.add_argument("--reuse-reference", action="store_true",
+                        help="take the reference's row of each run from --out when it is there (with the same "
+                             "--reference-tol): IPOPT's plans are deterministic, so only the solver under test is "
+                             "run again; valid while the reference's code is unchanged")
     parser.add_argument("--per-tick", type=int, default=0,
                         help="instead of whole roads: this many identical problems from each of 3 starts per run")
     args = parser.parse_args()
@@ -163,7 +167,13 @@ def main() -> int:
         for run in args.runs.split(","):
             cfg = run_config(run)
             row = {}
+            old = results["runs"].get(f"{key}/{run}", {})
+            if args.reuse_reference and "ipopt" in old and old.get("reference_tol") == args.reference_tol:
+                row["ipopt"] = old["ipopt"]
+                row["reference_reused"] = True
             for solver in ("ipopt", args.solver):
+                if solver in row:
+                    continue
                 t0 = time.perf_counter()
                 with reference_tolerance(args.reference_tol if solver == "ipopt" else None):
                     plan = plan_route(road, cfg.replace(solver=solver))

@@ -18,8 +18,9 @@ slacks are 0 and the solution is the exact one.
 Each iteration linearises the problem at the current point (exact Hessian of
 the Lagrangian), solves one QP with HPIPM and takes a step on the L1 merit
 function.  When HPIPM fails on that QP or returns a saddle point, the QP is
-convexified stage by stage (:meth:`SqpSolver._convexify`) and solved again.  A point is accepted when it satisfies the first-order conditions
-(primal infeasibility and stationarity within :data:`TOL_PRIMAL` and
+convexified stage by stage (:meth:`SqpSolver._convexify`) and solved again.
+A point is accepted when it satisfies the first-order conditions (primal
+infeasibility and stationarity within :data:`TOL_PRIMAL` and
 :data:`TOL_STATIONARITY`).  Warm-started from the previous plan, one QP per
 tick usually suffices (a real-time iteration whose step was checked).  When
 it does not converge within its iterations (:data:`SQP_MAX_ITER`) or its QP
@@ -82,8 +83,8 @@ CONVEX_DELTA = 1e-6
 """Curvature each stage keeps on its states in the convexification (delta I; 1e-4 sent twice as many ticks to IPOPT)."""
 REG_WEIGHT = np.ones(N_XS + 2)
 """Weight of the regularisation per stage variable (x, j, sigma); tried: controls only, b scaled down (docs/performance.md)."""
-HPIPM_OPTIONS = {"mode": "speed", "iter_max": 50, "mu0": 1e3, "res_m_max": 1e-6}
-"""HPIPM's options: its initial barrier and complementarity tolerance cut its iterations by 43-48 % on passes (docs/performance.md)."""
+HPIPM_OPTIONS = {"mode": "speed", "iter_max": 50, "mu0": 1e2, "res_m_max": 1e-6}
+"""HPIPM's options: its initial barrier and complementarity tolerance cut its iterations by about a third on passes (docs/performance.md)."""
 COMPILE_TIMEOUT_S = 120.0
 
 _compile_lock = threading.Lock()
@@ -617,7 +618,8 @@ class SqpSolver:
                 status = f"line search failed (SQP iteration {it})"
                 break
             if _DEBUG:
-                print(f"     alpha {alpha} nu {nu_pen:.2e} reg {'cvx' if convexified else self.b_reg[0]} |d| {np.max(np.abs(d)):.2e} "
+                hessian = "convexified" if convexified else f"reg {self.b_reg[0]}"
+                print(f"     alpha {alpha} nu {nu_pen:.2e} {hessian} |d| {np.max(np.abs(d)):.2e} "
                       f"curv {self.o_curv[0]:.2e} at {int(np.argmax(np.abs(d)))}")
             z = zt
             # the QP's multipliers whole, whatever the primal step: cut by alpha, they converged by a few
