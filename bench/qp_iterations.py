@@ -45,13 +45,11 @@ def count_iterations() -> list:
 
     def init_counting(self, *args, **kwargs):
         init(self, *args, **kwargs)
-        rows = np.array(self.Hsp.row())
-        diag = (np.array(self.Hsp.get_col()) == rows).astype(float)
 
         def counted(evaluate, buf, convexified):
             def run():
                 evaluate()
-                hnz = self.c_hnz if convexified else self.o_hnz + self.b_reg[0] * diag
+                hnz = self.c_hnz if convexified else self.o_hnz + self.b_reg[0] * self.reg_diag
                 grad = self.c_grad if convexified else self.o_grad
                 self.qp(h=ca.DM(self.Hsp, hnz), g=grad, a=ca.DM(self.Jsp, self.o_jnz), lba=self.lbg - self.o_g,
                         uba=-self.o_g, lbx=self.b_dlb, ubx=self.b_dub)

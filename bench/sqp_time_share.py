@@ -5,10 +5,10 @@ Runs the in-process closed loop of a bag (:func:`bench_replay.offline`, the
 replay's configuration: 10 Hz, iterations only) with timers around the SQP
 (:meth:`ms_speed_planner.core.rti.SqpSolver.solve`), its QP step (HPIPM and
 the check of its solution, one CasADi call; the convexified QP's apart), the
-convexification, its linearisation and line search evaluations, and IPOPT.  Reported: the time of the solves that
-converged in 1-2 iterations, in 3-6, and of those that gave up (IPOPT then
-takes over), the number of QP calls per solve (regularisation retries
-included) and the mean time of each evaluation.
+convexification, its linearisation and line search evaluations, and IPOPT.
+Reported: the time of the solves that converged in 1-2 iterations, in 3-6,
+and of those that gave up (IPOPT then takes over), the number of QP calls per
+solve (regularisation retries included) and the mean time of each evaluation.
 
 Usage::
 

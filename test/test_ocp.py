@@ -56,6 +56,14 @@ def _solve(opt: SpeedOptimizer, x0, window, cfg: PlannerConfig, **kw):
                      timeout_s=kw.pop("timeout_s", None), **kw)
 
 
+def _hairpin_problem(furka):
+    """The SQP configuration, a 12 m/s start and the first window of the Furka hairpins."""
+    cfg = PlannerConfig(horizon_steps=N, solve_timeout_s=0.0, solver="sqp")
+    x0 = np.zeros(N_X)
+    x0[IX_V] = 12.0
+    return cfg, x0, HorizonPlanner(furka, cfg).window(0.0, 12.0, cfg)
+
+
 def _objective(sol, window, cfg: PlannerConfig) -> float:
     """Trapezoid of the node costs plus the jerk term: the NLP's objective, recomputed from the plan."""
     from ms_speed_planner.core.cost import stage_cost
@@ -154,10 +162,7 @@ def test_iteration_limit_is_applied_without_rebuild_and_reported():
 
 
 def test_sqp_gives_up_after_its_qp_calls_and_ipopt_takes_over(furka):
-    cfg = PlannerConfig(horizon_steps=N, solve_timeout_s=0.0, solver="sqp")
-    x0 = np.zeros(N_X)
-    x0[IX_V] = 12.0
-    window = HorizonPlanner(furka, cfg).window(0.0, 12.0, cfg)
+    cfg, x0, window = _hairpin_problem(furka)
     calls = []
     for budget in (None, 1):
         opt = SpeedOptimizer(horizon_steps=N, solver="sqp")
@@ -179,10 +184,7 @@ def test_sqp_gives_up_after_its_qp_calls_and_ipopt_takes_over(furka):
 
 def test_after_the_sqp_ipopt_tries_the_exact_problem_when_the_relaxed_one_fails(furka, monkeypatch):
     """IPOPT after a failed SQP starts with the slack free; when that fails, the exact problem is tried."""
-    cfg = PlannerConfig(horizon_steps=N, solve_timeout_s=0.0, solver="sqp")
-    x0 = np.zeros(N_X)
-    x0[IX_V] = 12.0
-    window = HorizonPlanner(furka, cfg).window(0.0, 12.0, cfg)
+    cfg, x0, window = _hairpin_problem(furka)
     opt = SpeedOptimizer(horizon_steps=N, solver="sqp")
     opt._sqp.max_qp = 1  # the SQP gives up after one QP
     call, slack_ub = opt._call, []
@@ -352,17 +354,14 @@ def test_sqp_converges_itself_when_cruising_at_the_speed_bound(routes, monkeypat
     assert late == [], f"IPOPT took over at ticks {late}"
 
 
-def _linearised(furka, *, v0_mps: float = 12.0):
+def _linearised(furka):
     """
     An SQP solver linearised at the warm start of a Furka hairpin problem, with multipliers.
 
     The problem is solved once, then again with a budget of 0 QPs, which stops the SQP at its first
     linearisation.
     """
-    cfg = PlannerConfig(horizon_steps=N, solve_timeout_s=0.0, solver="sqp")
-    x0 = np.zeros(N_X)
-    x0[IX_V] = v0_mps
-    window = HorizonPlanner(furka, cfg).window(0.0, v0_mps, cfg)
+    cfg, x0, window = _hairpin_problem(furka)
     opt = SpeedOptimizer(horizon_steps=N, solver="sqp")
     assert _solve(opt, x0, window, cfg).success
     opt._sqp.max_qp = 0
@@ -432,9 +431,7 @@ def test_convexified_qp_gives_the_exact_step_and_multipliers_of_a_convex_qp(furk
     from ms_speed_planner.core.rti import QP_TOL
 
     sq = _linearised(furka)
-    diag = np.array([sq._hpos[k, a, a] for k in range(sq.n + 1) for a in range(sq._hpos.shape[1])
-                     if sq._hpos[k, a, a] >= 0])
-    sq.o_hnz[diag] += 10.0
+    sq.o_hnz[sq.reg_diag > 0] += 10.0
     sq.b_reg[0] = 0.0
     sq._step_eval()
     assert sq._step_buf.ret() == 0 and sq.o_qpres[0] <= QP_TOL

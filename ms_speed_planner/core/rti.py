@@ -312,9 +312,9 @@ class SqpSolver:
         valid = self.col >= 0
         gsrc = np.empty(self.nz, int)
         gsrc[self.col[valid]] = (np.arange(n + 1)[:, None] * ns + np.arange(ns)[None, :])[valid]
-        # regularisation weights on the Hessian's diagonal
+        # the regularisation added to the Hessian's nonzeros per unit of reg: REG_WEIGHT on the diagonal
         hrow = np.array(self.Hsp.row())
-        diag = (np.array(self.Hsp.get_col()) == hrow) * REG_WEIGHT[self._kind_of(hrow)]
+        self.reg_diag = ((np.array(self.Hsp.get_col()) == hrow) * REG_WEIGHT[self._kind_of(hrow)]).astype(float)
         opts = {"N": n + 1, "nx": nx + [0], "nu": nu + [0], "ng": ng + [0], "error_on_fail": False,
                 "hpipm": hpipm_options or HPIPM_OPTIONS}
         self.qp = ca.conic("ms_qp", "hpipm", {"h": self.Hsp, "a": self.Jsp}, opts)
@@ -337,7 +337,7 @@ class SqpSolver:
         jall = ca.vertcat(ca.vec(jx), ca.vec(ga), -1.0)
         jnz = jall[np.where(jsrc < 0, n_jx + ns * (n + 1), jsrc).tolist()]
         J = ca.MX(self.Jsp, jnz)
-        hnz = ca.vec(hs)[hsrc.tolist()] + reg * ca.DM(diag.astype(float))
+        hnz = ca.vec(hs)[hsrc.tolist()] + reg * ca.DM(self.reg_diag)
         H = ca.MX(self.Hsp, hnz)
         stat = ca.norm_inf(grad + ca.mtimes(J.T, lam_g) + lam_z)
         eqm = ca.DM(self.eq.astype(float))
@@ -349,7 +349,7 @@ class SqpSolver:
         g_in, grad_in = ca.MX.sym("g", self.ng), ca.MX.sym("grad", self.nz)
         jnz_in, hnz_in = ca.MX.sym("jnz", self.Jsp.nnz()), ca.MX.sym("hnz", self.Hsp.nnz())
         J = ca.MX(self.Jsp, jnz_in)
-        H = ca.MX(self.Hsp, hnz_in + reg * ca.DM(diag.astype(float)))
+        H = ca.MX(self.Hsp, hnz_in + reg * ca.DM(self.reg_diag))
         qp = self.qp(h=H, g=grad_in, a=J, lba=ca.DM(self.lbg) - g_in, uba=-g_in, lbx=dlb, ubx=dub)
         d, lam_a, lam_x = qp["x"], qp["lam_a"], qp["lam_x"]
         # check of the QP solution (HPIPM's status is not visible here): KKT residual and linearised feasibility
@@ -387,7 +387,6 @@ class SqpSolver:
             self.o_g, self.c_grad, self.o_jnz, self.c_hnz, self.b_dlb, self.b_dub, self.c_reg],
             [self.o_gd, self.o_qpres, self.o_d, self.o_lam_a, self.o_lam_x, self.o_curv])
         self._moved = np.zeros((n + 1, N_XS, N_XS))  # curvature moved from stage k's states to stage k-1
-        self._wvars = [np.array([N_XS])] + [np.arange(N_XS + 1)] * (n - 1) + [np.arange(N_XS)]
         wv = np.arange(N_XS + 1)  # stage variables x, j (the slack has no curvature)
         self._hpos_w = self._hpos[:, wv[:, None], wv[None, :]]  # (n+1, 9, 9), -1: no variable
         self._jpos_w = self._jpos[:, :, wv]  # (n, 8, 9)
@@ -443,7 +442,7 @@ class SqpSolver:
             w += ba.T @ mba
             dgrad[k] = gap[k] @ mba
             if w[N_XS, N_XS] < floor:
-                v = self._wvars[k]
+                v = np.flatnonzero(self._col_w[k] < self.nz)  # the stage's variables among (x, j)
                 lam, vec = np.linalg.eigh(w[np.ix_(v, v)])
                 w[np.ix_(v, v)] = (vec * np.maximum(lam, floor)) @ vec.T
                 projected += 1
