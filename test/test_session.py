@@ -7,6 +7,8 @@ the jerk-limited ramp), the status level, and that the session keeps answering a
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -265,3 +267,44 @@ def test_the_passenger_state_survives_a_restart(tmp_path, session):
         load_passenger_state(tmp_path / "bad.json")
     fresh.reset_trip()
     assert fresh.estimator.msi_pct == 0.0
+
+
+def test_the_stop_approach_releases_the_braking_within_the_jerk_limit():
+    """stop_approach_speed against its closed form, and the motion along it within |a| <= d, |j| <= j_max."""
+    from ms_speed_planner.core.vehicle import stop_approach_speed
+
+    v_min, d, j = 1.0, 1.47, 3.0
+    tau_r = d / j
+    x_r = v_min * tau_r + j * tau_r**3 / 6.0
+    f = functools.partial(stop_approach_speed, v_min_mps=v_min, decel_mps2=d, j_max_mps3=j)
+    assert f(np.array([-5.0, 0.0])) == pytest.approx([v_min, v_min], abs=1e-12)
+    assert f(np.array([x_r]))[0] == pytest.approx(v_min + d**2 / (2 * j), rel=1e-12)
+    tau = 0.2  # inside the release: x(tau), v(tau) in closed form
+    assert f(np.array([v_min * tau + j * tau**3 / 6]))[0] == pytest.approx(v_min + j * tau**2 / 2, rel=1e-12)
+    x = np.array([x_r + 20.0])
+    assert f(x)[0] == pytest.approx(math.sqrt((v_min + d**2 / (2 * j)) ** 2 + 2 * d * 20.0), rel=1e-12)
+    # followed towards v_min (to go falling): a = -v dv/dx, jerk = da/dt = -v da/dx
+    xs = np.linspace(0.0, 30.0, 300_001)
+    for v0 in (v_min, 0.0):
+        v = stop_approach_speed(xs, v_min_mps=v0, decel_mps2=d, j_max_mps3=j)
+        a = -v * np.gradient(v, xs)
+        jerk = -v * np.gradient(a, xs)
+        assert a.min() >= -d * (1 + 1e-4) and a.max() <= 1e-9
+        assert np.abs(jerk[100:-1]).max() <= j * (1 + 1e-4)  # from 1 cm: the differences are exact enough
+    # the envelope without the release drops its deceleration from d to 0 at v_min
+    xs = np.linspace(-1.0, 30.0, 310_001)
+    v = np.sqrt(v_min**2 + 2 * d * np.maximum(xs, 0.0))
+    jerk = -v * np.gradient(-v * np.gradient(v, xs), xs)
+    assert np.abs(jerk).max() > 100 * j
+
+
+def test_a_min_time_approach_to_the_end_of_the_road_always_has_a_solution():
+    """Riding the stop envelope to the final stop: every tick solved (without the release: 7 failures)."""
+    cfg = dataclasses.replace(CFG, cost="min_time", rate_hz=10.0)
+    res = simulate_closed_loop(straight(300.0), cfg, start_v_mps=10.0)
+    assert res.arrived
+    solves = [r for r in res.results if r.solver_status]
+    assert len(solves) > 100
+    assert [r.solver_status for r in solves if not r.solver_success] == []
+    assert {r.fallback for r in solves} == {"none"}
+    assert res.max_j_mps3 <= cfg.j_max_mps3 + 1e-9

@@ -18,7 +18,8 @@ from ms_speed_planner.config import PlannerConfig
 from ms_speed_planner.core import sickness as ms
 from ms_speed_planner.core.cost import weights_from_config
 from ms_speed_planner.core.ocp import IX_V, Limits, OcpSolution, SpeedOptimizer
-from ms_speed_planner.core.vehicle import braking_envelope, curve_speed_limit, final_stop_distance_m
+from ms_speed_planner.core.vehicle import (braking_envelope, curve_speed_limit, final_stop_distance_m,
+                                           stop_approach_speed)
 from ms_speed_planner.errors import SolverError
 
 if TYPE_CHECKING:
@@ -33,11 +34,6 @@ new grid.  0.1 makes a replay's loop faster but the live node's latency tail lon
 docs/performance.md ("The grid between nodes")."""
 STOP_DECEL_SHARE = 0.5
 """Share of a_max used by the braking envelope and the end-of-road stop [1]."""
-
-
-def a_max_share(config: PlannerConfig) -> float:
-    """Return 2 d of the envelopes' v^2 = 2 d x, d = STOP_DECEL_SHARE * a_max [m/s^2]."""
-    return 2.0 * STOP_DECEL_SHARE * config.a_max_mps2
 
 
 def sickness_params(config: PlannerConfig) -> ms.SicknessParams:
@@ -108,15 +104,20 @@ class HorizonPlanner:
         """
         Return the speed bound of the comfortable stop at the end of the road [m/s].
 
-        v = sqrt(v_min^2 + 2 d (L - d_stop - s)) with d = a_max / 2, and v_min
-        over the last final-stop distance d_stop.  The stop brakes at half the
-        acceleration bound: a plan riding the full bound would be feasible on
-        one grid and infeasible on the next (the grid moves with the plan).
+        The jerk-limited approach of :func:`stop_approach_speed` to v_min at
+        L - d_stop, braking at d = a_max / 2, and v_min over the last
+        final-stop distance d_stop.  The stop brakes at half the acceleration
+        bound: a plan riding the full bound would be feasible on one grid and
+        infeasible on the next (the grid moves with the plan).  The release of
+        the braking before v_min matters: without it (v^2 = v_min^2 + 2 d x),
+        a plan riding the envelope had no jerk-limited way to v_min, and the
+        last ticks before the final stop had no solution (docs/performance.md).
         """
         d_stop = final_stop_distance_m(config.v_min_mps, a_max_mps2=config.a_max_mps2,
                                        j_max_mps3=config.j_max_mps3)
-        to_go = np.maximum(self.road.length_m - d_stop - np.asarray(s_m, dtype=float), 0.0)
-        return np.sqrt(config.v_min_mps**2 + a_max_share(config) * to_go)
+        to_go = self.road.length_m - d_stop - np.asarray(s_m, dtype=float)
+        return stop_approach_speed(to_go, v_min_mps=config.v_min_mps, decel_mps2=STOP_DECEL_SHARE * config.a_max_mps2,
+                                   j_max_mps3=config.j_max_mps3)
 
     def window(self, s0_m: float, v0_mps: float, config: PlannerConfig
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -48,6 +48,35 @@ def braking_envelope(s_m: np.ndarray, v_limit_mps: np.ndarray, *, decel_mps2: fl
     return v
 
 
+def stop_approach_speed(to_go_m: np.ndarray, *, v_min_mps: float, decel_mps2: float,
+                        j_max_mps3: float) -> np.ndarray:
+    """
+    Return the highest speed [m/s] from which a jerk-limited approach reaches v_min ``to_go_m`` ahead with a = 0.
+
+    Backwards from the point where v_min is reached (``to_go_m`` <= 0: v_min):
+    the deceleration is released at j_max over tau_r = decel / j_max, so
+    v = v_min + j tau^2 / 2 over x = v_min tau + j tau^3 / 6 (tau the time to
+    go, solved in closed form by Cardano's formula; one real root, as the
+    cubic is monotonic); beyond x_r = x(tau_r) the deceleration ``decel_mps2``
+    is held, v^2 = v_r^2 + 2 d (x - x_r).  Followed exactly, it keeps
+    |a| <= decel and |j| <= j_max (the envelope v^2 = v_min^2 + 2 d x does
+    not: its deceleration drops from d to 0 at v_min, which no jerk-limited
+    motion can follow).
+    """
+    x = np.maximum(np.asarray(to_go_m, dtype=float), 0.0)
+    v0, d, big_j = float(v_min_mps), float(decel_mps2), float(j_max_mps3)
+    tau_r = d / big_j
+    x_r = v0 * tau_r + big_j * tau_r**3 / 6.0
+    v_r = v0 + big_j * tau_r**2 / 2.0
+    # tau^3 + p tau - q = 0 with p = 6 v_min / j, q = 6 x / j
+    p, q = 6.0 * v0 / big_j, 6.0 * np.minimum(x, x_r) / big_j
+    root = np.sqrt(q**2 / 4.0 + p**3 / 27.0)
+    tau = np.cbrt(q / 2.0 + root) + np.cbrt(q / 2.0 - root)
+    release = v0 + big_j * tau**2 / 2.0
+    held = np.sqrt(v_r**2 + 2.0 * d * np.maximum(x - x_r, 0.0))
+    return np.where(x <= x_r, release, held)
+
+
 @dataclasses.dataclass(frozen=True)
 class TimeProfile:
     """
