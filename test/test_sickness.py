@@ -132,6 +132,22 @@ def test_bad_inputs_are_named():
         sickness.SicknessParams(mu_s=-1.0)
 
 
+def test_passenger_estimator_one_message_at_a_time_matches_the_simulator():
+    """The node's case (one sample a call, irregular intervals): the scalar step equals simulate()."""
+    rng = np.random.default_rng(3)
+    t = np.cumsum(rng.uniform(0.01, 0.08, 4000))
+    v = 15.0 + 4.0 * np.sin(2.0 * np.pi * 0.12 * t)
+    a_lat = 2.0 * np.sin(2.0 * np.pi * 0.09 * t) + 0.3 * rng.standard_normal(t.size)
+    params = sickness.SicknessParams(susceptibility=0.6, hill_exponent=1.7)
+    est = sickness.PassengerEstimator()
+    for ti, vi, ai in zip(t, v, a_lat):
+        est.update([ti], [vi], [ai], params)
+    a_long = np.concatenate([[0.0], np.diff(v) / np.diff(t)])
+    ref = sickness.simulate(t, a_long, a_lat, params=params)
+    np.testing.assert_allclose(est.state, ref.final_state, rtol=1e-9, atol=1e-12)
+    assert est.msi_pct > 0.5
+
+
 def test_passenger_estimator_matches_the_simulator_on_odometry_samples():
     # odometry at 20 Hz: speed oscillating, lateral acceleration given; fed in chunks as the node does
     t = np.arange(0.0, 300.0, 0.05)

@@ -216,6 +216,44 @@ def _simulate_block(a: np.ndarray, b: np.ndarray, t_s: np.ndarray, u: np.ndarray
     return x
 
 
+@lru_cache(maxsize=4096)
+def _foh_floats(tau_s: float, stiffness_1ps: float, mu_s: float, dt_s: float) -> tuple[tuple, tuple]:
+    """The band-pass's and the MSI stage's :func:`_foh` over ``dt_s``, as flat tuples of floats."""
+    out = []
+    for a, b in (band_pass_matrices(tau_s, stiffness_1ps), integrator_matrices(mu_s)):
+        phi, g0, g1 = _foh(tuple(a.ravel()), tuple(b), dt_s)
+        out.append((*phi.ravel().tolist(), *g0.tolist(), *g1.tolist()))
+    return out[0], out[1]
+
+
+def _one_interval(state: np.ndarray, dt_s: float, a_long: list, a_lat: list, params: SicknessParams) -> np.ndarray:
+    """
+    :func:`simulate` over one interval from ``state`` (horizontal model), in scalar arithmetic.
+
+    The same first-order-hold steps as :func:`_simulate_block`, for the
+    estimator's every message, where numpy's per-call overhead was most of
+    the cost.
+    """
+    bp, mi = _foh_floats(params.tau_s, params.stiffness_1ps, params.mu_s, float(dt_s))
+
+    def block(c, x1, x2, u0, u1):
+        du = u1 - u0
+        return (c[0] * x1 + c[1] * x2 + u0 * c[4] + du * c[6], c[2] * x1 + c[3] * x2 + u0 * c[5] + du * c[7])
+
+    q1, q2, l1, l2, m1, m2 = (float(x) for x in state)
+    nq1, nq2 = block(bp, q1, q2, float(a_long[0]), float(a_long[1]))
+    nl1, nl2 = block(bp, l1, l2, float(a_lat[0]), float(a_lat[1]))
+    k, b2, half_n = params.gain, params.hill_b_mps2**2, params.hill_exponent / 2.0
+
+    def h(x2_long, x2_lat):
+        r = (((k * x2_long) ** 2 + (k * x2_lat) ** 2) / b2) ** half_n
+        return r / (1.0 + r)
+
+    scale = 100.0 * params.susceptibility
+    nm1, nm2 = block(mi, m1, m2, scale * h(q2, l2), scale * h(nq2, nl2))
+    return np.array([nq1, nq2, nl1, nl2, nm1, nm2])
+
+
 def simulate(t_s, a_long_mps2, a_lat_mps2, *, params: SicknessParams = SicknessParams(),
              a_vert_mps2=None, initial_state=None) -> SicknessSeries:
     """
@@ -426,7 +464,9 @@ class PassengerEstimator:
         return used
 
     def _integrate(self, times, a_long, a_lat, params: SicknessParams) -> None:
-        if len(times) >= 2:
+        if len(times) == 2 and all(map(math.isfinite, (*times, *a_long, *a_lat))) and times[1] > times[0]:
+            self.state = _one_interval(self.state, times[1] - times[0], a_long, a_lat, params)
+        elif len(times) >= 2:
             series = simulate(times, a_long, a_lat, params=params, initial_state=self.state)
             self.state = np.asarray(series.final_state[: N_STATES], dtype=float)
 
