@@ -10,6 +10,9 @@ for the horizon's last node.  The planning session
 
 from __future__ import annotations
 
+import bisect
+import functools
+
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -38,8 +41,13 @@ STOP_DECEL_SHARE = 0.5
 
 def sickness_params(config: PlannerConfig) -> ms.SicknessParams:
     """Return the UniPG parameters of a configuration (defaults for the rest)."""
-    return ms.SicknessParams(mu_s=config.ms_time_constant_s, gain=config.ms_gain,
-                             susceptibility=config.susceptibility)
+    return _sickness_params(config.ms_time_constant_s, config.ms_gain, config.susceptibility)
+
+
+@functools.lru_cache(maxsize=64)
+def _sickness_params(mu_s: float, gain: float, susceptibility: float) -> ms.SicknessParams:
+    # built (and validated) once per value: the session asks for it at every odometry message
+    return ms.SicknessParams(mu_s=mu_s, gain=gain, susceptibility=susceptibility)
 
 
 BETWEEN_NODES_MARGIN = 0.002
@@ -52,6 +60,16 @@ def limits_from_config(config: PlannerConfig) -> Limits:
     """Return the solve limits of a configuration (the acceleration bound with :data:`BETWEEN_NODES_MARGIN`)."""
     return Limits(a_max_mps2=config.a_max_mps2 * (1.0 - BETWEEN_NODES_MARGIN), j_max_mps3=config.j_max_mps3,
                   v_min_mps=config.v_min_mps)
+
+
+def _interp_scalar(x: float, xp: list, fp: list) -> float:
+    """np.interp(x, xp, fp) for one x on an increasing grid, in plain floats (the same formula)."""
+    if x <= xp[0]:
+        return fp[0]
+    if x >= xp[-1]:
+        return fp[-1]
+    j = bisect.bisect_right(xp, x) - 1
+    return (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j]) * (x - xp[j]) + fp[j]
 
 
 class HorizonPlanner:
@@ -151,9 +169,12 @@ class HorizonPlanner:
                 < prev[0][1] - KEEP_NODES_SHARE * self.step_time_s * max(v0_mps, v_floor)):
             s[1:] = prev[0][1:]
         else:
+            ps, pv = (prev[0].tolist(), prev[1].tolist()) if prev is not None else (None, None)
+            s_k = float(s0_m)
             for k in range(n):
-                v = v0_mps if k == 0 or prev is None else float(np.interp(s[k], prev[0], prev[1]))
-                s[k + 1] = s[k] + self.step_time_s * max(v, v_floor)
+                v = v0_mps if k == 0 or prev is None else _interp_scalar(s_k, ps, pv)
+                s_k += self.step_time_s * max(v, v_floor)
+                s[k + 1] = s_k
         ds = np.diff(s)
         rho, rho_bound = self.curvature_window(s)
         vmax = np.minimum(self.speed_bound(s, config), self.stop_envelope(s, config))
