@@ -22,8 +22,9 @@ convexified stage by stage (:meth:`SqpSolver._convexify`) and solved again.
 A point is accepted when it satisfies the first-order conditions (primal
 infeasibility and stationarity within :data:`TOL_PRIMAL` and
 :data:`TOL_STATIONARITY`), or, when the iterations run out, at a feasible
-point stationary within :data:`ACCEPTABLE_STATIONARITY` (as IPOPT's acceptable level).  Warm-started from the previous plan, one QP per
-tick usually suffices (a real-time iteration whose step was checked).  When
+point stationary within :data:`ACCEPTABLE_STATIONARITY` (IPOPT's acceptable
+level).  Warm-started from the previous plan, one QP per tick usually
+suffices (a real-time iteration whose step was checked).  When
 it does not converge within its iterations (:data:`SQP_MAX_ITER`) or its QP
 calls (:data:`SQP_MAX_QP`), :class:`SqpSolver` reports failure and the caller
 falls back to IPOPT.
