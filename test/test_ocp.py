@@ -445,27 +445,3 @@ def test_convexified_qp_gives_the_exact_step_and_multipliers_of_a_convex_qp(furk
     np.testing.assert_allclose(sq.o_lam_a, lam, atol=1e-5 * max(1.0, np.max(np.abs(lam))))
     np.testing.assert_allclose(sq.o_lam_x, lam_x, atol=1e-5 * max(1.0, np.max(np.abs(lam_x))))
 
-
-def test_a_stalled_sqp_is_accepted_at_ipopts_acceptable_level(monkeypatch):
-    """
-    A Furka tick whose SQP is feasible to 1e-13 but stalls at a stationarity of about 4e-5.
-
-    Captured from the closed loop of ``bags/furka_climb`` (``test/data/sqp_stalled_furka_tick.npz``: the
-    SQP's inputs of that tick).  HPIPM's duals on the MSI states limit the stationarity; the solve is
-    accepted at IPOPT's acceptable level instead of going to IPOPT.
-    """
-    from pathlib import Path
-
-    from ms_speed_planner.core import rti
-    from ms_speed_planner.core.ocp import SLACK_WEIGHT
-
-    d = np.load(Path(__file__).parent / "data" / "sqp_stalled_furka_tick.npz")
-    sqp = SqpSolver(40, ms.SicknessParams(), SLACK_WEIGHT)
-    kw = dict(x0i=d["x0i"], spar=d["spar"], shared=(d["w"], float(d["a_max"]), float(d["P"])), lbz=d["lbz"],
-              ubz=d["ubz"], z=d["z"], lam_g=d["lam_g"], lam_z=d["lam_z"], max_iter=6, deadline=None)
-    r = sqp.solve(**kw)
-    assert r["ok"] and r["status"].startswith("Solved_To_Acceptable_Level")
-    assert sqp.o_primal[0] <= TOL_PRIMAL and rti.TOL_STATIONARITY < sqp.o_stat[0] <= rti.ACCEPTABLE_STATIONARITY
-    monkeypatch.setattr(rti, "ACCEPTABLE_STATIONARITY", rti.TOL_STATIONARITY)
-    r = sqp.solve(**kw)
-    assert not r["ok"] and r["status"].startswith("Maximum_Iterations_Exceeded")

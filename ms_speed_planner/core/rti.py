@@ -21,10 +21,8 @@ function.  When HPIPM fails on that QP or returns a saddle point, the QP is
 convexified stage by stage (:meth:`SqpSolver._convexify`) and solved again.
 A point is accepted when it satisfies the first-order conditions (primal
 infeasibility and stationarity within :data:`TOL_PRIMAL` and
-:data:`TOL_STATIONARITY`), or, when the iterations run out, at a feasible
-point stationary within :data:`ACCEPTABLE_STATIONARITY` (IPOPT's acceptable
-level).  Warm-started from the previous plan, one QP per tick usually
-suffices (a real-time iteration whose step was checked).  When
+:data:`TOL_STATIONARITY`).  Warm-started from the previous plan, one QP per
+tick usually suffices (a real-time iteration whose step was checked).  When
 it does not converge within its iterations (:data:`SQP_MAX_ITER`) or its QP
 calls (:data:`SQP_MAX_QP`), :class:`SqpSolver` reports failure and the caller
 falls back to IPOPT.
@@ -61,15 +59,6 @@ TOL_PRIMAL = 1e-6
 """Largest accepted dynamics residual and acceleration-bound excess (as IPOPT's constr_viol_tol)."""
 TOL_STATIONARITY = 1e-5
 """Largest accepted gradient of the Lagrangian (infinity norm; IPOPT's tol is 1e-5 too)."""
-ACCEPTABLE_STATIONARITY = 1e-4
-"""
-Gradient of the Lagrangian accepted when the iterations run out at a feasible point (IPOPT's acceptable_tol).
-
-HPIPM's duals on the MSI integrator's states (time constant 900 s) are
-accurate to a few 1e-5 only, so a converged SQP can stall just above
-:data:`TOL_STATIONARITY`; IPOPT, the reference, accepts such points too
-("Solved_To_Acceptable_Level").  The primal tolerance is never relaxed.
-"""
 QP_TOL = 1e-4
 """Largest accepted KKT residual of a QP solution (HPIPM's own status is not visible inside the step)."""
 SQP_MAX_ITER = 6
@@ -527,10 +516,6 @@ class SqpSolver:
         return out
 
     # ------------------------------------------------------------------ solve
-    def _acceptable(self, it: int) -> bool:
-        """Whether the last evaluated point, after ``it`` steps, is feasible and stationary to the acceptable level."""
-        return it > 0 and self.o_primal[0] <= TOL_PRIMAL and self.o_stat[0] <= ACCEPTABLE_STATIONARITY
-
     def solve(self, *, x0i: np.ndarray, spar: np.ndarray, shared: tuple, lbz: np.ndarray, ubz: np.ndarray,
               z: np.ndarray, lam_g: np.ndarray, lam_z: np.ndarray, max_iter: int, deadline: float | None) -> dict:
         """
@@ -563,9 +548,7 @@ class SqpSolver:
                 ok, status = True, "Solve_Succeeded"
                 break
             if it >= max_iter:
-                ok = self._acceptable(it)
-                status = ("Solved_To_Acceptable_Level" if ok else "Maximum_Iterations_Exceeded") + \
-                    f" (SQP, {it} iterations)"
+                status = f"Maximum_Iterations_Exceeded (SQP, {it} iterations)"
                 break
             if deadline is not None and time.perf_counter() > deadline:
                 status = f"Maximum_WallTime_Exceeded (SQP, {it} iterations)"
@@ -597,9 +580,7 @@ class SqpSolver:
                 break
             if n_qp > self.max_qp:   # this iteration did not finish: it - 1 steps were taken
                 it -= 1
-                ok = self._acceptable(it)
-                status = ("Solved_To_Acceptable_Level" if ok else "Maximum_Iterations_Exceeded") + \
-                    f" (SQP, {self.max_qp} QP calls)"
+                status = f"Maximum_Iterations_Exceeded (SQP, {self.max_qp} QP calls)"
                 break
             d = self.o_d
             # L1 merit line search (penalty above the QP's multipliers), with two exceptions near a solution
