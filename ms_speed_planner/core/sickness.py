@@ -241,17 +241,12 @@ def _one_interval(state: np.ndarray, dt_s: float, a_long: list, a_lat: list, par
         return (c[0] * x1 + c[1] * x2 + u0 * c[4] + du * c[6], c[2] * x1 + c[3] * x2 + u0 * c[5] + du * c[7])
 
     q1, q2, l1, l2, m1, m2 = (float(x) for x in state)
-    nq1, nq2 = block(bp, q1, q2, float(a_long[0]), float(a_long[1]))
-    nl1, nl2 = block(bp, l1, l2, float(a_lat[0]), float(a_lat[1]))
-    k, b2, half_n = params.gain, params.hill_b_mps2**2, params.hill_exponent / 2.0
-
-    def h(x2_long, x2_lat):
-        r = (((k * x2_long) ** 2 + (k * x2_lat) ** 2) / b2) ** half_n
-        return r / (1.0 + r)
-
+    filt = (*block(bp, q1, q2, float(a_long[0]), float(a_long[1])),
+            *block(bp, l1, l2, float(a_lat[0]), float(a_lat[1])))  # q1, q2 long, q1, q2 lat
     scale = 100.0 * params.susceptibility
-    nm1, nm2 = block(mi, m1, m2, scale * h(q2, l2), scale * h(nq2, nl2))
-    return np.array([nq1, nq2, nl1, nl2, nm1, nm2])
+    m = block(mi, m1, m2, scale * conflict_from_state((q1, q2, l1, l2), params),
+              scale * conflict_from_state(filt, params))
+    return np.array([*filt, *m])
 
 
 def simulate(t_s, a_long_mps2, a_lat_mps2, *, params: SicknessParams = SicknessParams(),
