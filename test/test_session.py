@@ -358,6 +358,8 @@ def test_the_final_stop_against_its_closed_forms_and_the_limits():
             assert np.abs(p.a_mps2).max() <= max(gentle, abs(a)) * (1 + 1e-9)
     # braking so hard that even a release at once would stop with a < 0: no stop within the limits
     assert not vh.final_stop_feasible(0.1, -1.5, 1.0, **lim)
-    with pytest.raises(ValueError, match="no final stop"):
+    from ms_speed_planner.errors import InputError
+
+    with pytest.raises(InputError, match="no final stop"):
         vh.final_stop(0.1, -1.5, 1.0, decel_mps2=gentle, **lim)
     assert not vh.final_stop_feasible(2.0, -1.0, 0.5 * vh.final_stop_min_distance_m(2.0, -1.0, **lim), **lim)

@@ -623,9 +623,9 @@ class PlannerSession:
         _, _, sol = self._planner.solve(self._s_m, x0, solve_config, v_limit_mps=self.external_limit_mps)
         if self.ideal_tracking:
             big_t = float(sol.t_s[1])
-            s1, v1, a1 = float(sol.s_m[1]), float(sol.v_mps[1]), float(sol.a_t_mps2[1])
+            v1, a1 = float(sol.v_mps[1]), float(sol.a_t_mps2[1])
         else:
-            s1, v1, a1 = plan_state_at(sol, big_t)
+            _, v1, a1 = plan_state_at(sol, big_t)
         self.mode = "planning"
         if sol.success:
             report.add(OK, "")

@@ -15,6 +15,8 @@ import math
 
 import numpy as np
 
+from ms_speed_planner.errors import InputError
+
 
 def lateral_acceleration(v_mps, curvature_1pm):
     """Return a_n = v^2 rho [m/s^2] (signed like the curvature)."""
@@ -115,6 +117,7 @@ def _stop_phases(v0_mps: float, a0_mps2: float, brake_mps2: float, j_mps3: float
 
 
 def _phases_distance_m(v0_mps: float, a0_mps2: float, phases: list[tuple[float, float]]) -> float:
+    """The distance [m] covered from (v0, a0) through the (duration, jerk) phases."""
     s, v, a = 0.0, float(v0_mps), float(a0_mps2)
     for t, j in phases:
         s += v * t + a * t * t / 2.0 + j * t**3 / 6.0
@@ -174,9 +177,8 @@ def final_stop(v0_mps: float, a0_mps2: float, distance_m: float, *, a_max_mps2: 
     - a distance too short for braking at ``decel_mps2``: the braking level
       b in [decel, a_max] whose stop fits;
     - a longer one: a brought to 0, a stretch at constant speed, then the
-      braking at ``decel_mps2``.  Braking gently over the whole distance
-      instead would leave the vehicle creeping at walking pace, as the cubic
-      stop used until 2026-12-20 did;
+      braking at ``decel_mps2`` (braking gently over the whole distance
+      instead would leave the vehicle creeping at walking pace);
     - where neither fits (a0 braking, the distance between the two; or too
       slow for the onset and release of ``decel_mps2``): the braking level
       b < decel whose stop fits.
@@ -186,11 +188,11 @@ def final_stop(v0_mps: float, a0_mps2: float, distance_m: float, *, a_max_mps2: 
 
     Raises
     ------
-    ValueError
+    InputError
         No stop within the limits ends ``distance_m`` ahead.
     """
     if not final_stop_feasible(v0_mps, a0_mps2, distance_m, a_max_mps2=a_max_mps2, j_max_mps3=j_max_mps3):
-        raise ValueError(f"no final stop from {v0_mps:g} m/s, {a0_mps2:g} m/s^2 ends {distance_m:g} m ahead "
+        raise InputError(f"no final stop from {v0_mps:g} m/s, {a0_mps2:g} m/s^2 ends {distance_m:g} m ahead "
                          f"within a_max {a_max_mps2:g} m/s^2 and j_max {j_max_mps3:g} m/s^3")
     j = float(j_max_mps3)
     strongest = _strongest_brake_mps2(v0_mps, a0_mps2, a_max_mps2=a_max_mps2, j_max_mps3=j_max_mps3) * (1 - 1e-12)
@@ -217,7 +219,7 @@ def final_stop(v0_mps: float, a0_mps2: float, distance_m: float, *, a_max_mps2: 
                     break
                 hi, lo = lo, lo / 2.0
             else:
-                raise ValueError(f"no final stop from {v0_mps:g} m/s, {a0_mps2:g} m/s^2 is {distance_m:g} m long")
+                raise InputError(f"no final stop from {v0_mps:g} m/s, {a0_mps2:g} m/s^2 is {distance_m:g} m long")
     else:
         lo, hi = gentle, strongest
         if length(hi) >= distance_m:
@@ -256,10 +258,10 @@ def final_stop_distance_m(v0_mps: float, *, a_max_mps2: float, j_max_mps3: float
     """
     Return the distance [m] before the end of the road that the planner leaves for the final stop from v0.
 
-    v0 T / 2 with T = max(sqrt(6 v0 / j_max), 1.5 v0 / a_max): the length of
-    the cubic stop used until 2026-12-20, kept so that the speed envelope is
-    the one measured in docs/performance.md.  It is never shorter than the
-    shortest :func:`final_stop` from (v0, 0) (:func:`final_stop_min_distance_m`).
+    v0 T / 2 with T = max(sqrt(6 v0 / j_max), 1.5 v0 / a_max), the length of
+    an earlier cubic stop, kept so that the speed envelope is unchanged
+    (docs/science.md §6).  It is never shorter than the shortest
+    :func:`final_stop` from (v0, 0) (:func:`final_stop_min_distance_m`).
     """
     big_t = max(np.sqrt(6.0 * v0_mps / j_max_mps3), 1.5 * v0_mps / a_max_mps2, 1e-3)
     return 0.5 * v0_mps * big_t
