@@ -234,7 +234,7 @@ def test_closed_loop_keeps_the_bounds_between_nodes_and_stops_at_the_end():
     assert res.max_j_mps3 <= CFG.j_max_mps3 + 1e-9
     stamps = [st.command.stamp_ns for st in res.steps if st.command is not None]
     assert stamps == sorted(set(stamps))
-    # no creep into the end: below 0.5 m/s for 0.85 s here (the cubic stop used until 2026-12-20: 2.35 s)
+    # no creep into the end: below 0.5 m/s for 0.85 s here (the cubic stop used until 2026-12-20: 2.05 s)
     v = np.array([st.odometry.v_mps for st in res.steps])
     dt_s = (res.steps[1].odometry.stamp_ns - res.steps[0].odometry.stamp_ns) / NS
     last = np.flatnonzero(v > 1e-3)[-1]
