@@ -234,11 +234,6 @@ def test_closed_loop_keeps_the_bounds_between_nodes_and_stops_at_the_end():
     assert res.max_j_mps3 <= CFG.j_max_mps3 + 1e-9
     stamps = [st.command.stamp_ns for st in res.steps if st.command is not None]
     assert stamps == sorted(set(stamps))
-    # no creep into the end: below 0.5 m/s for 0.85 s here (the cubic stop used until 2026-12-20: 2.05 s)
-    v = np.array([st.odometry.v_mps for st in res.steps])
-    dt_s = (res.steps[1].odometry.stamp_ns - res.steps[0].odometry.stamp_ns) / NS
-    last = np.flatnonzero(v > 1e-3)[-1]
-    assert np.count_nonzero(v[v.size // 2:last + 1] < 0.5) * dt_s <= 1.0
 
 
 @pytest.mark.slow
@@ -313,53 +308,3 @@ def test_a_min_time_approach_to_the_end_of_the_road_always_has_a_solution():
     assert [r.solver_status for r in solves if not r.solver_success] == []
     assert {r.fallback for r in solves} == {"none"}
     assert res.max_j_mps3 <= cfg.j_max_mps3 + 1e-9
-
-
-def test_the_final_stop_against_its_closed_forms_and_the_limits():
-    """final_stop: exact length, v = a = 0 at the end, the limits, and no creep (the cubic crept ~1.5 s)."""
-    from ms_speed_planner.core import vehicle as vh
-
-    a_max, j = CFG.a_max_mps2, CFG.j_max_mps3
-    lim = {"a_max_mps2": a_max, "j_max_mps3": j}
-    gentle = a_max / 2
-    # shortest stops from a = 0: a triangular braking (peak sqrt(j v0) <= a_max), else one held at a_max
-    assert vh.final_stop_min_distance_m(1.0, 0.0, **lim) == pytest.approx(1.0**1.5 / math.sqrt(j), rel=1e-12)
-    v0 = 5.0
-    assert math.sqrt(j * v0) > a_max
-    assert vh.final_stop_min_distance_m(v0, 0.0, **lim) == pytest.approx(
-        v0**2 / (2 * a_max) + v0 * a_max / (2 * j), rel=1e-12)
-    # the planner's margin is never shorter than the shortest stop
-    for v in np.linspace(0.05, 20.0, 200):
-        assert vh.final_stop_distance_m(v, **lim) >= vh.final_stop_min_distance_m(v, 0.0, **lim)
-    # the length falls as the braking grows: the bisection's premise
-    for v, a in ((2.0, -1.4), (1.0, 0.0), (4.9, -2.5)):
-        top = vh._strongest_brake_mps2(v, a, **lim)
-        lengths = [vh._phases_distance_m(v, a, vh._stop_phases(v, a, b, j)) for b in np.linspace(0.01, top, 400)]
-        assert np.all(np.diff(lengths) < 0.0)
-    for v, a, extra in ((1.8, -1.47, 0.3), (1.0, 0.0, 0.0), (1.0, 0.0, 4.0), (4.9, -2.5, 1.0), (0.6, -1.0, 0.2),
-                        (3.0, 0.1, 2.0)):
-        d = vh.final_stop_min_distance_m(v, a, **lim) + extra
-        assert vh.final_stop_feasible(v, a, d, **lim)
-        p = vh.final_stop(v, a, d, dt_s=0.001, decel_mps2=gentle, **lim)
-        assert p.s_m[-1] == pytest.approx(d, rel=1e-9)
-        assert p.v_mps[-1] == 0.0 and p.a_mps2[-1] == 0.0
-        assert p.v_mps.min() >= 0.0 and np.abs(p.a_mps2).max() <= a_max * (1 + 1e-9)
-        assert np.abs(p.j_mps3).max() <= j * (1 + 1e-12)
-        # the samples are one motion: v and a are the integrals of a and j
-        dt = np.diff(p.t_s)
-        assert np.diff(p.s_m) == pytest.approx((p.v_mps[1:] + p.v_mps[:-1]) / 2 * dt, abs=1e-6)
-        assert np.diff(p.v_mps) == pytest.approx((p.a_mps2[1:] + p.a_mps2[:-1]) / 2 * dt, abs=1e-6)
-        if a <= 0.0:
-            assert np.all(np.diff(p.v_mps) <= 1e-12)
-        slow = p.t_s[-1] - p.t_s[np.flatnonzero(p.v_mps >= 0.5)[-1]] if p.v_mps[0] >= 0.5 else p.t_s[-1]
-        if v >= 1.0:   # below 0.5 m/s: about the gentle braking's hold down to g^2 / (2 j), then its release
-            assert slow <= (0.5 - gentle**2 / (2 * j)) / gentle + gentle / j + 0.01
-        if extra >= 1.0:   # room to spare: at constant speed first, then no more than the gentle braking
-            assert np.abs(p.a_mps2).max() <= max(gentle, abs(a)) * (1 + 1e-9)
-    # braking so hard that even a release at once would stop with a < 0: no stop within the limits
-    assert not vh.final_stop_feasible(0.1, -1.5, 1.0, **lim)
-    from ms_speed_planner.errors import InputError
-
-    with pytest.raises(InputError, match="no final stop"):
-        vh.final_stop(0.1, -1.5, 1.0, decel_mps2=gentle, **lim)
-    assert not vh.final_stop_feasible(2.0, -1.0, 0.5 * vh.final_stop_min_distance_m(2.0, -1.0, **lim), **lim)

@@ -38,7 +38,7 @@ from ms_speed_planner.config import PlannerConfig
 from ms_speed_planner.core import sickness
 from ms_speed_planner.core.budget import BudgetFollower
 from ms_speed_planner.core.ocp import IX_A, IX_V, N_X, OcpSolution
-from ms_speed_planner.core.planner import STOP_DECEL_SHARE, HorizonPlanner, sickness_params
+from ms_speed_planner.core.planner import HorizonPlanner, sickness_params
 from ms_speed_planner.core.road import Road
 from ms_speed_planner.core.road.smoothing import wrap
 from ms_speed_planner.core.vehicle import (TimeProfile, final_stop, final_stop_distance_m, final_stop_feasible,
@@ -218,31 +218,30 @@ def final_stop_ok(road: Road, v_mps: float, a_mps2: float, distance_m: float, co
     if distance_m <= 0.0 or not final_stop_feasible(v_mps, a_mps2, distance_m, a_max_mps2=config.a_max_mps2,
                                                     j_max_mps3=config.j_max_mps3):
         return False
-    stop = final_stop(v_mps, a_mps2, distance_m, a_max_mps2=config.a_max_mps2, j_max_mps3=config.j_max_mps3,
-                      decel_mps2=STOP_DECEL_SHARE * config.a_max_mps2, dt_s=0.05)
+    stop = final_stop(v_mps, a_mps2, distance_m, dt_s=0.05)
     rho = road.curvature(np.clip(road.length_m - distance_m + stop.s_m, 0.0, road.length_m))
     return bool(np.max(np.hypot(stop.a_mps2, stop.v_mps**2 * rho)) <= config.a_max_mps2 * (1 + 1e-9))
 
 
-def final_stop_due(road: Road, s_m: float, v_mps: float, a_mps2: float, *, step_m: float,
-                   config: PlannerConfig) -> bool:
+def final_stop_due(road: Road, s_m: float, v_mps: float, a_mps2: float, *, v_next_mps: float,
+                   a_next_mps2: float, step_m: float, config: PlannerConfig) -> bool:
     """
-    Return whether the final stop begins now.
+    Return whether the final stop must begin now rather than after the next step.
 
-    It begins near the end (at most 5 v_min, within twice the stop distance
-    plus one step ``step_m``), at the first state from which it keeps the
-    limits, or when it is already too late for one within them.  Beginning
-    as early costs nothing in comfort: the stop's braking fits the distance
-    left (:func:`~ms_speed_planner.core.vehicle.final_stop`), and the NMPC's
-    grid, at least v_min on steps of v T, cannot follow a release into
-    v_min over the last metre or two.
+    It begins at the last state from which it keeps the limits: near the end
+    (at most 5 v_min, within twice the stop distance plus one step), when it
+    is possible now and would no longer be from the next planned state
+    (``step_m`` ahead), or when it is already too late for one within the
+    limits.
     """
     remaining = road.length_m - s_m
     d_stop = final_stop_distance_m(v_mps, a_max_mps2=config.a_max_mps2, j_max_mps3=config.j_max_mps3)
     # the stop is open loop and ignores the MS cost: it only takes over the last metres at low speed
     if v_mps > 5.0 * config.v_min_mps or remaining > 2.0 * d_stop + step_m:
         return False
-    return final_stop_ok(road, v_mps, a_mps2, remaining, config) or remaining < d_stop
+    if final_stop_ok(road, v_mps, a_mps2, remaining, config):
+        return a_next_mps2 <= 0.1 and not final_stop_ok(road, v_next_mps, a_next_mps2, remaining - step_m, config)
+    return remaining < d_stop
 
 
 def plan_state_at(plan: OcpSolution, t_s: float) -> tuple[float, float, float]:
@@ -605,8 +604,7 @@ class PlannerSession:
         a0 = self._start_acceleration(v_meas)
         if self._stop is not None:
             return self._follow_stop(stamp, report), None
-        if remaining <= 0.5 * cfg.v_min_mps * big_t or final_stop_due(road, self._s_m, v_meas, a0,
-                                                                      step_m=v_meas * big_t, config=cfg):
+        if remaining <= 0.5 * cfg.v_min_mps * big_t:
             return self._begin_stop(stamp, v_meas, a0, max(remaining, 0.0), report), None
         if v_meas < cfg.v_min_mps:
             # below v_min the space-domain model cannot plan: a jerk-limited launch to v_min
@@ -623,9 +621,11 @@ class PlannerSession:
         _, _, sol = self._planner.solve(self._s_m, x0, solve_config, v_limit_mps=self.external_limit_mps)
         if self.ideal_tracking:
             big_t = float(sol.t_s[1])
-            v1, a1 = float(sol.v_mps[1]), float(sol.a_t_mps2[1])
+            s1, v1, a1 = float(sol.s_m[1]), float(sol.v_mps[1]), float(sol.a_t_mps2[1])
         else:
-            _, v1, a1 = plan_state_at(sol, big_t)
+            s1, v1, a1 = plan_state_at(sol, big_t)
+        if final_stop_due(road, self._s_m, v_meas, a0, v_next_mps=v1, a_next_mps2=a1, step_m=s1, config=cfg):
+            return self._begin_stop(stamp, v_meas, a0, remaining, report), None
         self.mode = "planning"
         if sol.success:
             report.add(OK, "")
@@ -667,9 +667,7 @@ class PlannerSession:
             distance = max(distance, final_stop_distance_m(v, a_max_mps2=cfg.a_max_mps2, j_max_mps3=cfg.j_max_mps3))
             report.events.append((WARN, f"end of path too close for a comfortable stop: stopping over "
                                         f"{distance:.2f} m"))
-        self._stop = final_stop(max(v, 1e-3), a, max(distance, 1e-3), a_max_mps2=cfg.a_max_mps2,
-                                j_max_mps3=cfg.j_max_mps3, decel_mps2=STOP_DECEL_SHARE * cfg.a_max_mps2,
-                                dt_s=min(0.05, self.tick_period_s))
+        self._stop = final_stop(max(v, 1e-3), a, max(distance, 1e-3), dt_s=min(0.05, self.tick_period_s))
         self._stop_start_ns = stamp
         self._stop_ref = (v, a)
         report.events.append((OK, f"end of path in {self.road.length_m - self._s_m:.2f} m: final stop from "

@@ -15,8 +15,6 @@ import math
 
 import numpy as np
 
-from ms_speed_planner.errors import InputError
-
 
 def lateral_acceleration(v_mps, curvature_1pm):
     """Return a_n = v^2 rho [m/s^2] (signed like the curvature)."""
@@ -97,171 +95,63 @@ class TimeProfile:
     j_mps3: np.ndarray
 
 
-def _stop_phases(v0_mps: float, a0_mps2: float, brake_mps2: float, j_mps3: float) -> list[tuple[float, float]] | None:
+def final_stop_duration_s(v0_mps: float, a0_mps2: float, distance_m: float) -> float:
     """
-    The (duration [s], jerk [m/s^3]) phases of the jerk-limited stop that brakes at ``brake_mps2``.
+    Return the duration T [s] of the :func:`final_stop` from (v0, a0) over ``distance_m``.
 
-    The acceleration moves from a0 to -brake at +-j, is held, and is released
-    at +j so that v and a reach 0 together (the release starts at
-    v = brake^2 / (2 j)).  None when that speed is not reached: the hold
-    would be negative.
+    The stop is the cubic Hermite v(tau) = v0 (1 - 3 tau^2 + 2 tau^3) +
+    T a0 (tau - 2 tau^2 + tau^3), tau = t/T, which ends with v = a = 0; its
+    length T (v0/2 + T a0/12) fixes T.  Returns nan when no T fits.
     """
-    d, j = float(brake_mps2), float(j_mps3)
-    t1 = abs(a0_mps2 + d) / j
-    j1 = -j if a0_mps2 > -d else j
-    v1 = v0_mps + a0_mps2 * t1 + j1 * t1 * t1 / 2.0
-    t2 = (v1 - d * d / (2.0 * j)) / d
-    if t2 < -1e-12:
-        return None
-    return [(t1, j1), (max(t2, 0.0), 0.0), (d / j, j)]
-
-
-def _phases_distance_m(v0_mps: float, a0_mps2: float, phases: list[tuple[float, float]]) -> float:
-    """The distance [m] covered from (v0, a0) through the (duration, jerk) phases."""
-    s, v, a = 0.0, float(v0_mps), float(a0_mps2)
-    for t, j in phases:
-        s += v * t + a * t * t / 2.0 + j * t**3 / 6.0
-        v += a * t + j * t * t / 2.0
-        a += j * t
-    return s
-
-
-def _strongest_brake_mps2(v0_mps: float, a0_mps2: float, *, a_max_mps2: float, j_max_mps3: float) -> float:
-    """
-    The strongest braking of a jerk-limited stop from (v0, a0) within a_max; nan when there is none.
-
-    A stop exists when a release at j_max from a0 < 0 ends at v >= 0, i.e.
-    v0 >= a0^2 / (2 j); the braking peaks at sqrt(j v0 + a0^2 / 2), where the
-    release follows the onset without a hold.
-    """
-    j = float(j_max_mps3)
-    if v0_mps <= 0.0 or abs(a0_mps2) > a_max_mps2 * (1 + 1e-9) or (a0_mps2 < 0.0 and v0_mps < a0_mps2**2 / (2 * j)):
+    disc = v0_mps**2 / 4.0 + a0_mps2 * distance_m / 3.0
+    if v0_mps <= 0.0 or distance_m <= 0.0 or disc < 0.0:
         return float("nan")
-    return min(float(a_max_mps2), math.sqrt(j * v0_mps + a0_mps2**2 / 2.0))
+    return 2.0 * distance_m / (v0_mps / 2.0 + np.sqrt(disc))
 
 
-def final_stop_min_distance_m(v0_mps: float, a0_mps2: float, *, a_max_mps2: float, j_max_mps3: float) -> float:
+def final_stop(v0_mps: float, a0_mps2: float, distance_m: float, *, dt_s: float = 0.1) -> TimeProfile:
     """
-    Return the shortest distance [m] of a :func:`final_stop` from (v0, a0) within the limits (inf if none).
+    Return the smooth stop from (v0, a0) that ends with v = a = 0 after exactly ``distance_m``.
+
+    See :func:`final_stop_duration_s`; check the limits with
+    :func:`final_stop_feasible` first.
     """
-    brake = _strongest_brake_mps2(v0_mps, a0_mps2, a_max_mps2=a_max_mps2, j_max_mps3=j_max_mps3)
-    if not np.isfinite(brake):
-        return math.inf
-    phases = _stop_phases(v0_mps, a0_mps2, brake, j_max_mps3)
-    if phases is None:   # the peak itself, by round-off
-        phases = _stop_phases(v0_mps, a0_mps2, brake * (1 - 1e-12), j_max_mps3)
-    return _phases_distance_m(v0_mps, a0_mps2, phases)
+    big_t = final_stop_duration_s(v0_mps, a0_mps2, distance_m)
+    if not np.isfinite(big_t):
+        z = np.zeros(1)
+        return TimeProfile(z, z, np.full(1, max(v0_mps, 0.0)), np.full(1, a0_mps2), z)
+    n = max(2, int(np.ceil(big_t / dt_s)) + 1)
+    tau = np.linspace(0.0, 1.0, n)
+    v0, ta = float(v0_mps), big_t * float(a0_mps2)
+    return TimeProfile(
+        t_s=tau * big_t,
+        s_m=big_t * (v0 * (tau - tau**3 + tau**4 / 2.0) + ta * (tau**2 / 2.0 - 2.0 * tau**3 / 3.0 + tau**4 / 4.0)),
+        v_mps=v0 * (1.0 - 3.0 * tau**2 + 2.0 * tau**3) + ta * (tau - 2.0 * tau**2 + tau**3),
+        a_mps2=(v0 * (-6.0 * tau + 6.0 * tau**2) + ta * (1.0 - 4.0 * tau + 3.0 * tau**2)) / big_t,
+        j_mps3=(v0 * (-6.0 + 12.0 * tau) + ta * (-4.0 + 6.0 * tau)) / big_t**2,
+    )
 
 
 def final_stop_feasible(v0_mps: float, a0_mps2: float, distance_m: float, *, a_max_mps2: float,
                         j_max_mps3: float) -> bool:
     """
-    Return whether a :func:`final_stop` from (v0, a0) can end exactly ``distance_m`` ahead within the limits.
+    Return whether the :func:`final_stop` over ``distance_m`` is a monotone stop within the limits.
+
+    Monotone: v never rises; limits: v >= 0, |a| <= a_max, |j| <= j_max.
     """
-    shortest = final_stop_min_distance_m(v0_mps, a0_mps2, a_max_mps2=a_max_mps2, j_max_mps3=j_max_mps3)
-    if not (distance_m > 0.0 and distance_m >= (1 - 1e-9) * shortest):
+    stop = final_stop(v0_mps, a0_mps2, distance_m, dt_s=0.02)
+    if stop.t_s.size < 2:
         return False
-    # from v0 = a0^2 / (2 j) the only stop is the release at once: it has no longer variant
-    slack = v0_mps - min(a0_mps2, 0.0) ** 2 / (2.0 * j_max_mps3)
-    return slack > 1e-9 * v0_mps or distance_m <= (1 + 1e-9) * shortest
-
-
-def final_stop(v0_mps: float, a0_mps2: float, distance_m: float, *, a_max_mps2: float, j_max_mps3: float,
-               decel_mps2: float, dt_s: float = 0.1) -> TimeProfile:
-    """
-    Return the jerk-limited stop from (v0, a0) that ends with v = a = 0 after exactly ``distance_m``.
-
-    Every change of acceleration is at j_max, and the stop ends on a
-    release of the braking at j_max (the shape of :func:`deceleration_profile`):
-
-    - a distance too short for braking at ``decel_mps2``: the braking level
-      b in [decel, a_max] whose stop fits;
-    - a longer one: a brought to 0, a stretch at constant speed, then the
-      braking at ``decel_mps2`` (braking gently over the whole distance
-      instead would leave the vehicle creeping at walking pace);
-    - where neither fits (a0 braking, the distance between the two; or too
-      slow for the onset and release of ``decel_mps2``): the braking level
-      b < decel whose stop fits.
-
-    b is found by bisection: a stop's length falls monotonically as b grows.
-    Check :func:`final_stop_feasible` first.
-
-    Raises
-    ------
-    InputError
-        No stop within the limits ends ``distance_m`` ahead.
-    """
-    if not final_stop_feasible(v0_mps, a0_mps2, distance_m, a_max_mps2=a_max_mps2, j_max_mps3=j_max_mps3):
-        raise InputError(f"no final stop from {v0_mps:g} m/s, {a0_mps2:g} m/s^2 ends {distance_m:g} m ahead "
-                         f"within a_max {a_max_mps2:g} m/s^2 and j_max {j_max_mps3:g} m/s^3")
-    j = float(j_max_mps3)
-    strongest = _strongest_brake_mps2(v0_mps, a0_mps2, a_max_mps2=a_max_mps2, j_max_mps3=j_max_mps3) * (1 - 1e-12)
-    gentle = min(float(decel_mps2), strongest)
-
-    def length(b: float) -> float:
-        return _phases_distance_m(v0_mps, a0_mps2, _stop_phases(v0_mps, a0_mps2, b, j))
-
-    phases = None
-    if length(gentle) < distance_m:
-        # a to 0, at constant speed, then the stop at the gentle braking from (v1, 0)
-        t_a = abs(a0_mps2) / j
-        first = [(t_a, -math.copysign(j, a0_mps2))]
-        v1 = v0_mps + a0_mps2 * t_a / 2.0
-        rest = _stop_phases(v1, 0.0, gentle, j) if v1 > 0.0 else None
-        if rest is not None:
-            cruise_m = distance_m - _phases_distance_m(v0_mps, a0_mps2, first + rest)
-            if cruise_m >= 0.0:
-                phases = first + [(cruise_m / v1, 0.0)] + rest
-        if phases is None:
-            lo, hi = gentle / 2.0, gentle
-            for _ in range(200):
-                if length(lo) >= distance_m:
-                    break
-                hi, lo = lo, lo / 2.0
-            else:
-                raise InputError(f"no final stop from {v0_mps:g} m/s, {a0_mps2:g} m/s^2 is {distance_m:g} m long")
-    else:
-        lo, hi = gentle, strongest
-        if length(hi) >= distance_m:
-            lo = hi
-    if phases is None:
-        for _ in range(200):
-            if hi - lo <= 1e-15 * hi:
-                break
-            mid = 0.5 * (lo + hi)
-            if length(mid) > distance_m:
-                lo = mid
-            else:
-                hi = mid
-        phases = _stop_phases(v0_mps, a0_mps2, hi, j)
-    t_parts, s_parts, v_parts, a_parts = [np.zeros(1)], [np.zeros(1)], [np.full(1, float(v0_mps))], \
-        [np.full(1, float(a0_mps2))]
-    j_parts = [np.full(1, next((jerk for duration, jerk in phases if duration > 0.0), 0.0))]
-    t0, s, v, a = 0.0, 0.0, float(v0_mps), float(a0_mps2)
-    for duration, jerk in phases:
-        if duration <= 0.0:
-            continue
-        t = np.linspace(0.0, duration, max(2, int(np.ceil(duration / dt_s)) + 1))[1:]
-        t_parts.append(t0 + t)
-        s_parts.append(s + v * t + a * t**2 / 2.0 + jerk * t**3 / 6.0)
-        v_parts.append(v + a * t + jerk * t**2 / 2.0)
-        a_parts.append(a + jerk * t)
-        j_parts.append(np.full(t.size, jerk))
-        t0, s, v, a = t0 + duration, float(s_parts[-1][-1]), float(v_parts[-1][-1]), float(a_parts[-1][-1])
-    v_all, a_all = np.concatenate(v_parts), np.concatenate(a_parts)
-    v_all[-1] = a_all[-1] = 0.0   # exactly, as the closed form: round-off leaves about 1e-16
-    return TimeProfile(t_s=np.concatenate(t_parts), s_m=np.concatenate(s_parts), v_mps=np.maximum(v_all, 0.0),
-                       a_mps2=a_all, j_mps3=np.concatenate(j_parts))
+    return bool(np.all(stop.v_mps >= -1e-9) and np.all(np.diff(stop.v_mps) <= 1e-9)
+                and np.max(np.abs(stop.a_mps2)) <= a_max_mps2 * (1 + 1e-9)
+                and np.max(np.abs(stop.j_mps3)) <= j_max_mps3 * (1 + 1e-9))
 
 
 def final_stop_distance_m(v0_mps: float, *, a_max_mps2: float, j_max_mps3: float) -> float:
     """
-    Return the distance [m] before the end of the road that the planner leaves for the final stop from v0.
+    Return the shortest distance of a limit-respecting :func:`final_stop` from v0 with a0 = 0.
 
-    v0 T / 2 with T = max(sqrt(6 v0 / j_max), 1.5 v0 / a_max), the length of
-    an earlier cubic stop, kept so that the speed envelope is unchanged
-    (docs/science.md §6).  It is never shorter than the shortest
-    :func:`final_stop` from (v0, 0) (:func:`final_stop_min_distance_m`).
+    With a0 = 0 the peak jerk is 6 v0/T^2 and the peak deceleration 1.5 v0/T.
     """
     big_t = max(np.sqrt(6.0 * v0_mps / j_max_mps3), 1.5 * v0_mps / a_max_mps2, 1e-3)
     return 0.5 * v0_mps * big_t
