@@ -77,6 +77,11 @@ def _assert_within_bounds(m: dict) -> None:
     assert m["a_total_mps2"] <= m["a_max_mps2"] * (1 + 1e-6) and m["j_mps3"] <= m["j_max_mps3"] * (1 + 1e-9)
 
 
+def _assert_stopped_at_the_end(e: dict) -> None:
+    """A summary's ``end_of_road``: the vehicle stopped at the end of the path, neither short nor beyond."""
+    assert e["final_speed_mps"] < 1e-9 and abs(e["final_past_end_m"]) <= 0.05, e
+
+
 def _no_staging(parent: Path) -> bool:
     return not [p for p in parent.iterdir() if p.name.startswith(".") and p.name.endswith(".partial")]
 
@@ -141,6 +146,9 @@ def test_closed_loop_equals_the_offline_session_and_keeps_the_bounds(ros_env, tm
           f"time")
     _assert_within_bounds(m)
     assert offline.max_a_total_mps2 == pytest.approx(m["a_total_mps2"], abs=1e-12)
+    e = s["end_of_road"]
+    assert e["final_past_end_m"] == pytest.approx(offline.final_past_end_m, abs=1e-9)
+    _assert_stopped_at_the_end(e)
 
 
 def test_the_same_bag_replayed_twice_gives_the_same_commands(ros_env, tmp_path):
@@ -157,6 +165,7 @@ def test_motorway_closed_loop_keeps_the_bounds(ros_env, tmp_path):
     m = result.summary["driven_maxima"]
     assert result.summary["arrived"]
     _assert_within_bounds(m)
+    _assert_stopped_at_the_end(result.summary["end_of_road"])
 
 
 def test_bad_inputs_fail_cleanly_and_nan_odometry_is_reported(ros_env, tmp_path, capsys):
@@ -296,3 +305,5 @@ def test_the_demo_tells_the_story(ros_env, tmp_path, capsys):
     assert s["parameters"]["cost"] == "ms" and (tmp_path / "demo" / "replay.png").is_file()
     m = s["driven_maxima"]  # the 4 km of the Furka climb: the driven motion keeps the bounds
     _assert_within_bounds(m)
+    _assert_stopped_at_the_end(s["end_of_road"])
+    assert "end: the vehicle stopped" in out

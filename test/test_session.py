@@ -229,7 +229,7 @@ def test_closed_loop_keeps_the_bounds_between_nodes_and_stops_at_the_end():
     t = np.linspace(0.0, 0.75 * math.pi, 30)
     road = Road.from_points(60.0 * np.cos(t) * (1 + 0.2 * t), 60.0 * np.sin(t), source="<spiral>")
     res = simulate_closed_loop(road, CFG, start_v_mps=0.0)
-    assert res.arrived
+    assert res.arrived and abs(res.final_past_end_m) <= 0.05
     assert res.max_a_total_mps2 <= CFG.a_max_mps2 * (1 + 1e-3)
     assert res.max_j_mps3 <= CFG.j_max_mps3 + 1e-9
     stamps = [st.command.stamp_ns for st in res.steps if st.command is not None]
@@ -302,7 +302,7 @@ def test_a_min_time_approach_to_the_end_of_the_road_always_has_a_solution():
     """Riding the stop envelope to the final stop: every tick solved (without the release: 7 failures)."""
     cfg = dataclasses.replace(CFG, cost="min_time", rate_hz=10.0)
     res = simulate_closed_loop(straight(300.0), cfg, start_v_mps=10.0)
-    assert res.arrived
+    assert res.arrived and abs(res.final_past_end_m) <= 0.05
     solves = [r for r in res.results if r.solver_status]
     assert len(solves) > 100
     assert [r.solver_status for r in solves if not r.solver_success] == []

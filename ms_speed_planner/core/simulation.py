@@ -331,6 +331,11 @@ class ClosedLoop:
             self.vehicle.command(v_mps=command.v_mps, horizon_s=command.horizon_s, a_mps2=command.a_mps2)
         self.steps.append(LoopStep(self._pending, command, mode))
 
+    @property
+    def past_end_m(self) -> float:
+        """How far the vehicle is beyond the end of its road now [m] (negative: short of it)."""
+        return self.vehicle.s_m - float(self.vehicle.road.length_m)
+
     def advance(self) -> None:
         """Move the vehicle on by one odometry period."""
         self.vehicle.advance(self.period_ns / NS)
@@ -351,6 +356,9 @@ class ClosedLoopResult:
         The vehicle stopped at the end of the road.
     max_a_total_mps2, max_a_t_mps2, max_j_mps3 : float
         Largest sqrt(a_t^2 + a_n^2), |a_t| and |j| the vehicle drove.
+    final_past_end_m : float
+        Where the vehicle ended, measured from the end of the road [m]:
+        positive beyond it (an overrun), negative short of it.
     """
 
     steps: list
@@ -359,6 +367,7 @@ class ClosedLoopResult:
     max_a_total_mps2: float
     max_a_t_mps2: float
     max_j_mps3: float
+    final_past_end_m: float
 
 
 def simulate_closed_loop(road: Road, config: PlannerConfig, *, start_s_m: float = 0.0, start_v_mps: float = 0.0,
@@ -393,4 +402,4 @@ def simulate_closed_loop(road: Road, config: PlannerConfig, *, start_s_m: float 
     v = loop.vehicle
     return ClosedLoopResult(steps=loop.steps, results=results, arrived=arrived,
                             max_a_total_mps2=v.max_a_total_mps2, max_a_t_mps2=v.max_a_t_mps2,
-                            max_j_mps3=v.max_j_mps3)
+                            max_j_mps3=v.max_j_mps3, final_past_end_m=loop.past_end_m)

@@ -177,6 +177,15 @@ def _print_replay(result) -> None:
     if m:
         print(f"driven: |a| max {m['a_total_mps2']:.3f} m/s^2 (bound {m['a_max_mps2']:.3f}), |j| max "
               f"{m['j_mps3']:.3f} m/s^3 (bound {m['j_max_mps3']:.3f})")
+    e = s.get("end_of_road")
+    if e:
+        from ms_speed_planner.io.analysis import STOP_SPEED_MPS
+
+        past = e["final_past_end_m"]
+        where = f"{abs(past):.2f} m {'beyond' if past > 0 else 'short of'} the end of the road"
+        moving = e["final_speed_mps"] > STOP_SPEED_MPS
+        print(f"end: the vehicle {'was still moving' if moving else 'stopped'} {where}"
+              + (f", at {e['final_speed_mps']:.2f} m/s" if moving else ""))
     if r:
         print(f"replayed {r['sim_duration_s']:.1f} s of simulated time in {r['wall_time_s']:.1f} s "
               f"({r['speed_sim_s_per_wall_s']:.2f} x real time)")

@@ -299,8 +299,9 @@ def summarise(bag_dir: Path, *, bag_path: Path, config: PlannerConfig, overrides
         result = None
     if result is not None:
         summary.update(result.summary(tick_period_s=1.0 / config.rate_hz))
-    if "driven_maxima" in figures:
-        summary["driven_maxima"] = figures["driven_maxima"]
+    for key in ("driven_maxima", "end_of_road"):
+        if key in figures:
+            summary[key] = figures[key]
     summary["topics"] = {"odom": odom_topic}
     if closed_loop:
         summary["topics"]["recorded_odom"] = iface.RECORDED_PREFIX + odom_topic

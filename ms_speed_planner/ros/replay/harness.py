@@ -209,6 +209,8 @@ class Harness:
             out["driven_maxima"] = {"a_total_mps2": v.max_a_total_mps2, "a_t_mps2": v.max_a_t_mps2,
                                     "j_mps3": v.max_j_mps3, "a_max_mps2": self.config.a_max_mps2,
                                     "j_max_mps3": self.config.j_max_mps3}
+            out["end_of_road"] = {"road_length_m": float(v.road.length_m), "final_s_m": v.s_m,
+                                  "final_past_end_m": self.loop.past_end_m, "final_speed_mps": v.v_mps}
         return out
 
 
