@@ -37,9 +37,9 @@ from ms_speed_planner.ros.replay import REPLAY_OVERRIDES, replay  # noqa: E402
 from ms_speed_planner.tools.make_bag import make_drive_bag  # noqa: E402
 
 
-def offline(bag: Path) -> tuple[float, float]:
-    """Wall time and simulated duration of the in-process closed loop of ``bag``."""
-    cfg = load_config(None, REPLAY_OVERRIDES)
+def offline(bag: Path, overrides: dict | None = None) -> tuple[float, float]:
+    """Wall time and simulated duration of the in-process closed loop of ``bag`` (parameter ``overrides``)."""
+    cfg = load_config(None, {**(overrides or {}), **REPLAY_OVERRIDES})
     path = read_paths(bag)[0]
     road = road_from_points(np.column_stack([path.x_m, path.y_m]), cfg, source=str(bag))
     odom = read_odometry(bag)

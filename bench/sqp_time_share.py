@@ -12,7 +12,8 @@ solve (regularisation retries included) and the mean time of each evaluation.
 
 Usage::
 
-    .venv/bin/python bench/sqp_time_share.py [--bag bags/furka_climb] [--out bench/results_sqp_time_share.json]
+    .venv/bin/python bench/sqp_time_share.py [--bag bags/furka_climb] [--param cost:=ms ...]
+        [--out bench/results_sqp_time_share.json]
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 import bench_replay  # noqa: E402
 
+from ms_speed_planner.config import parse_override  # noqa: E402
 from ms_speed_planner.core import ocp, rti  # noqa: E402
 
 
@@ -85,15 +87,18 @@ def instrument() -> tuple[list, list, dict, Counter]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--bag", type=Path, default=ROOT / "bags" / "furka_climb")
+    parser.add_argument("--param", action="append", default=[], metavar="NAME:=VALUE",
+                        help="a planner parameter for the loop, as the replay's --param (repeatable)")
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results_sqp_time_share.json")
     args = parser.parse_args(argv)
+    overrides = dict(parse_override(text) for text in args.param)
     solves, ipopt, eval_time, eval_calls = instrument()
-    wall, sim = bench_replay.offline(args.bag)
+    wall, sim = bench_replay.offline(args.bag, overrides)
     t, iters, ok, qps = (np.array(c) for c in zip(*solves))
     ok = ok.astype(bool)
     groups = {"converged_in_1_2": ok & (iters <= 2), "converged_in_3_6": ok & (iters > 2), "gave_up": ~ok}
     out = {
-        "bag": str(args.bag), "loop_wall_s": wall, "sim_duration_s": sim, "solves": int(t.size),
+        "bag": str(args.bag), "parameters": overrides, "loop_wall_s": wall, "sim_duration_s": sim, "solves": int(t.size),
         "by_outcome": {name: {"solves": int(m.sum()), "total_s": float(t[m].sum()),
                               "mean_ms": float(1e3 * t[m].mean()) if m.any() else None,
                               "qp_calls_mean": float(qps[m].mean()) if m.any() else None}
