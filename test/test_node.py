@@ -330,6 +330,66 @@ def test_live_parameters_lifecycle_and_reset_msi(tmp_path):
     assert "parameter c_ms: 0.05 -> 50.0" in node_log
 
 
+@pytest.mark.timeout(180)
+def test_inputs_taken_before_configure_are_used_and_a_percentage_limit_follows_v_max(tmp_path):
+    """
+    A lifecycle manager configures late: the latched Path and the SpeedLimit taken before are used; a
+    percentage limit follows v_max; one that rounds to 0 m/s is rejected and the node lives on; while
+    inactive an input's status says so.
+    """
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+    from rclpy.parameter_client import AsyncParameterClient
+
+    from ms_speed_msgs_py.msg import SpeedLimit
+
+    road = load_road(ROUTES / "a16_e_baiano_avellino.csv").slice(14000.0, 16000.0)
+    node = "/" + iface.NODE_NAME
+
+    def transition(t: int) -> None:
+        assert _call(peer, ChangeState, f"{node}/change_state",
+                     ChangeState.Request(transition=Transition(id=t)), timeout_s=60.0).success
+
+    def commands_after(count: int):
+        start = len(c.command.messages)
+        c.wait_count(c.command, start + count, 20.0, "commands")
+        return [m.target_speed_mps for m in c.command.messages[start + 2:start + count]]
+
+    with ros_domain(tmp_path) as domain, Peer(domain) as peer, NodeProcess(domain, {"autostart": False}) as proc:
+        c = Client(peer)
+        c.wait_connected()
+        c.pub_path.publish(road_path_msg(road, step_m=10.0))
+        c.wait_status(lambda m: m.input == "path" and m.accepted and "once the node is configured" in m.message,
+                      30.0, "the path kept before configure")
+        c.pub_limit.publish(SpeedLimit(percentage=True, speed_limit=25.0))
+        c.wait_status(lambda m: m.input == "speed_limit" and m.accepted, 10.0, "the speed limit taken")
+        transition(Transition.TRANSITION_CONFIGURE)
+        c.wait_status(lambda m: m.input == "path" and m.accepted and not m.message, 30.0, "the path built")
+        transition(Transition.TRANSITION_ACTIVATE)
+        vehicle = Vehicle(c, road, s_m=50.0, v_mps=12.0)     # held above the limit: every command clamped
+        cap = 0.25 * DEFAULTS.v_max_mps
+        v = commands_after(10)
+        assert cap - 0.5 <= max(v) <= cap + 1e-6, (cap, v)
+        client = AsyncParameterClient(peer.node, node)
+        assert client.wait_for_services(timeout_sec=20.0)
+        assert _set_params(peer, client, {"v_max_mps": 20.0})[0].successful
+        v = commands_after(10)
+        assert 4.5 <= max(v) <= 5.0 + 1e-6, v                 # 25 % of the new v_max
+        since = len(c.status.messages)
+        c.pub_limit.publish(SpeedLimit(percentage=True, speed_limit=5e-324))   # 0.0 m/s once scaled
+        st = c.wait_status(lambda m: m.input == "speed_limit", 10.0, "the tiny limit's status", since=since)
+        assert not st.accepted and st.level == ERROR and "0.0 m/s" in st.message
+        v = commands_after(5)                                  # alive, and the limit in force unchanged
+        assert max(v) <= 5.0 + 1e-6
+        transition(Transition.TRANSITION_DEACTIVATE)
+        since = len(c.status.messages)
+        c.pub_limit.publish(SpeedLimit(percentage=False, speed_limit=0.0))
+        st = c.wait_status(lambda m: m.input == "speed_limit", 10.0, "a status while inactive", since=since)
+        assert st.accepted and st.mode == "inactive"
+        vehicle.stop()
+        assert proc.stop(signal.SIGTERM) == 0
+
+
 @pytest.mark.timeout(150)
 def test_a_heavy_path_is_built_off_the_tick(tmp_path):
     """A 100,000-pose Path takes a while to become a road; odometry keeps being answered meanwhile."""

@@ -308,3 +308,100 @@ def test_a_min_time_approach_to_the_end_of_the_road_always_has_a_solution():
     assert [r.solver_status for r in solves if not r.solver_success] == []
     assert {r.fallback for r in solves} == {"none"}
     assert res.max_j_mps3 <= cfg.j_max_mps3 + 1e-9
+
+
+def test_move_to_stop_from_rest_against_its_closed_form():
+    """From rest, bounded by the jerk: T = (60 d / j_max)^(1/3), peak speed 1.875 d / T, length exact."""
+    from ms_speed_planner.core.vehicle import move_to_stop
+
+    for d in (0.1, 0.3, 1.0):
+        move = move_to_stop(0.0, 0.0, d, a_max_mps2=1.47, j_max_mps3=3.0, dt_s=0.001)
+        big_t = (60.0 * d / 3.0) ** (1.0 / 3.0)
+        assert move.t_s[-1] == pytest.approx(big_t, rel=1e-6)
+        assert move.s_m[-1] == pytest.approx(d, rel=1e-12) and move.v_mps[-1] == pytest.approx(0.0, abs=1e-12)
+        assert move.v_mps.max() == pytest.approx(1.875 * d / big_t, rel=1e-5)
+        assert np.abs(move.j_mps3).max() <= 3.0 * (1 + 1e-9) and move.v_mps.min() >= -1e-12
+    # moving already, and braking: ends at rest after exactly d, within the limits
+    move = move_to_stop(0.5, -0.4, 0.3, a_max_mps2=1.47, j_max_mps3=3.0, dt_s=0.01)
+    assert move.s_m[-1] == pytest.approx(0.3, rel=1e-12) and move.v_mps[0] == 0.5 and move.a_mps2[0] == -0.4
+    assert move_to_stop(0.0, 0.0, 0.0, a_max_mps2=1.47, j_max_mps3=3.0) is None
+
+
+def _to_rest(d: Drive, n: int = 1200) -> None:
+    for _ in range(n):
+        if d.advance(1)[0].mode == "stopped" and d.v == 0.0:
+            return
+
+
+@pytest.mark.parametrize("to_go_m", [0.3, 1.0, 1.6])
+def test_at_rest_just_before_the_end_it_moves_there_and_stops_below_v_min(to_go_m):
+    """Nearer the end than a launch to v_min and a stop: one move, never above v_min, ending at the end."""
+    s = PlannerSession(CFG, wall_time_limit=False)
+    s.set_road(straight(200.0), frame_id="map")
+    d = Drive(s, v_mps=0.0, x_m=200.0 - to_go_m)
+    _to_rest(d)
+    cmds = [r.command.v_mps for r in d.results if r.command]
+    assert s.mode == "stopped" and d.x == pytest.approx(200.0, abs=0.05)
+    assert 0.0 < max(cmds) <= CFG.v_min_mps
+
+
+def test_below_v_min_near_the_end_the_move_keeps_an_external_limit():
+    s = PlannerSession(CFG, wall_time_limit=False)
+    s.set_road(straight(200.0), frame_id="map")
+    s.set_speed_limit(0.3)
+    d = Drive(s, v_mps=0.0, x_m=190.0)
+    _to_rest(d, 2000)
+    assert s.mode == "stopped" and d.x == pytest.approx(200.0, abs=0.05)
+    assert max(r.command.v_mps for r in d.results if r.command) <= 0.3 + 1e-9
+
+
+def test_stopped_at_the_end_stays_stopped_after_a_stale_spell_a_fault_or_the_same_path_again():
+    s = PlannerSession(CFG, wall_time_limit=False)
+    road = straight(200.0)
+    s.set_road(road, frame_id="map")
+    d = Drive(s, v_mps=10.0, x_m=20.0)
+    _to_rest(d, 4000)
+    assert s.mode == "stopped"
+    x_end = d.x
+    last = d.results[-1].stamp_ns
+    assert all(s.watchdog(last + int((0.6 + 0.1 * k) * NS)) is not None for k in range(5))   # stale
+    d.t_ns = last + NS
+    d.advance(40)
+    d.advance(1, yaw=math.pi)                                     # one implausible message: a fault
+    d.advance(40)
+    s.set_road(straight(200.0), frame_id="map")                 # the same path, published again
+    d.advance(40)
+    assert s.mode == "stopped" and d.x == x_end
+    assert max(r.command.v_mps for r in d.results[-121:] if r.command) == 0.0
+
+
+def test_the_same_path_again_keeps_a_final_stop_in_progress():
+    """A planner that republishes its path: the stop goes on exactly as without the second copy."""
+    ends = []
+    for again in (False, True):
+        s = PlannerSession(CFG, wall_time_limit=False)
+        s.set_road(straight(200.0), frame_id="map")
+        d = Drive(s, v_mps=10.0, x_m=20.0)
+        for _ in range(4000):
+            if d.advance(1)[0].mode == "stopping":
+                break
+        stop = s.final_stop
+        if again:
+            s.set_road(straight(200.0), frame_id="map", poses=7)
+            assert s.final_stop is stop and s.road_poses == 7
+        _to_rest(d)
+        ends.append(d.x)
+    assert ends[1] == ends[0] and ends[0] == pytest.approx(200.0, abs=0.25)
+
+
+def test_a_huge_yaw_rate_or_a_vehicle_far_before_the_path_is_a_fault_not_an_exception(session):
+    d = Drive(session, v_mps=15.0)
+    d.advance(20)
+    odom = Odometry(stamp_ns=d.t_ns, x_m=d.x, y_m=0.0, v_mps=15.0, yaw_rad=0.0, yaw_rate_radps=1e160,
+                    frame_id="map")
+    r = session.step(odom, now_ns=d.t_ns)
+    assert r.accepted and r.level == ERROR and "lateral acceleration" in r.message
+    s = PlannerSession(CFG, wall_time_limit=False)
+    s.set_road(straight(), frame_id="map")
+    r = Drive(s, v_mps=15.0, x_m=-1000.0).advance(3)
+    assert all(x.level == ERROR and "from the path" in x.message for x in r)

@@ -42,7 +42,7 @@ from ms_speed_planner.core.planner import HorizonPlanner, sickness_params
 from ms_speed_planner.core.road import Road
 from ms_speed_planner.core.road.smoothing import wrap
 from ms_speed_planner.core.vehicle import (TimeProfile, final_stop, final_stop_distance_m, final_stop_feasible,
-                                           ramp_state)
+                                           move_to_stop, ramp_state)
 from ms_speed_planner.errors import InputError
 from ms_speed_planner.interface import ERROR, OK, WARN
 
@@ -57,6 +57,13 @@ RAMP_TOLERANCE = 0.01
 """Share of the jerk-limited band j_max T^2 by which a command may lie outside it unmoved [1]."""
 PROJECTION_MARGIN_M = 20.0
 """Half-width added to the distance the speed allows when the projection searches near the last position [m]."""
+END_TOLERANCE_M = 0.25
+"""A vehicle at rest this close to the end of the path (or beyond it) has arrived; one at rest farther before
+it moves on to it.  The value is nav2's default goal tolerance (``xy_goal_tolerance``) [m]."""
+STANDSTILL_MPS = 0.05
+"""Below this measured speed the vehicle is at rest [m/s]."""
+MAX_PLAUSIBLE_ACCEL_MPS2 = 15.0
+"""Beyond about 1.5 g of lateral or longitudinal acceleration no road vehicle's tyres hold: a sensor fault [m/s^2]."""
 
 # ================================================================================================
 # inputs and outputs
@@ -337,8 +344,13 @@ class PlannerSession:
 
         The passengers' state is kept (they are the same people); the
         vehicle is projected anew, any final stop is cancelled and the warm
-        start dropped.
+        start dropped.  The same path again (a planner that republishes it)
+        changes nothing but the frame and pose count: the plan, the warm
+        start, the road speed limits and a final stop in progress go on.
         """
+        if self._base_road is not None and frame_id == self.road_frame and road.same_geometry(self._base_road):
+            self.road_frame, self.road_poses = frame_id, int(poses)
+            return
         self._planner.set_road(road, self._config)
         self.road, self._base_road, self.road_frame, self.road_poses = road, road, frame_id, int(poses)
         self._start_preplan()  # comfort budget (msi_target_pct > 0 only)
@@ -511,6 +523,11 @@ class PlannerSession:
             problems.append(f"negative speed {odom.v_mps:.2f} m/s (reversing is not planned)")
         elif odom.v_mps > v_cap:
             problems.append(f"speed {odom.v_mps:.2f} m/s above v_max_mps + speed_margin_mps ({v_cap:.2f} m/s)")
+        a_lat = odom.a_lat_mps2 if math.isfinite(odom.a_lat_mps2) else odom.v_mps * odom.yaw_rate_radps
+        for name, value in (("lateral acceleration", a_lat), ("longitudinal acceleration", odom.a_long_mps2)):
+            if math.isfinite(value) and abs(value) > MAX_PLAUSIBLE_ACCEL_MPS2:
+                problems.append(f"{name} {value:.3g} m/s^2 (> {MAX_PLAUSIBLE_ACCEL_MPS2:g} m/s^2: no road vehicle "
+                                "holds that)")
         dt = (odom.stamp_ns - previous.stamp_ns) / NS if previous is not None else math.inf
         bridged = dt <= cfg.max_odom_gap_s
         if bridged:
@@ -560,6 +577,9 @@ class PlannerSession:
                 if abs(s - self._s_m) > allowed:
                     problems.append(f"position on the path jumped {s - self._s_m:+.1f} m in {dt_s:.3f} s "
                                     f"(the speed allows {allowed:.1f} m)")
+        if s <= 0.0:   # before the start the projection's offset is from the start's tangent: use the distance
+            x0, y0 = road.position(0.0)
+            lat = math.copysign(math.hypot(odom.x_m - float(x0), odom.y_m - float(y0)), lat)
         self._s_m, self._lateral_m = float(s), float(lat)
         if abs(lat) > cfg.max_lateral_offset_m:
             problems.append(f"vehicle is {abs(lat):.2f} m from the path (> max_lateral_offset_m "
@@ -597,16 +617,35 @@ class PlannerSession:
         stamp = odom.stamp_ns
         big_t = self.tick_period_s
         remaining = road.length_m - self._s_m
-        if self.mode == "stopped":
+        v_meas = max(odom.v_mps, 0.0)
+        at_rest = v_meas <= STANDSTILL_MPS
+        if self.mode == "stopped" and at_rest and remaining > END_TOLERANCE_M:
+            report.events.append((WARN, f"stopped {remaining:.2f} m before the end of the path: moving on to it"))
+            self.mode = "planning"
+        if self.mode == "stopped" or (at_rest and remaining <= END_TOLERANCE_M and self._stop is None):
+            # at the end; or at rest there again (after a fault, a stale spell or a new path): stay
+            self.mode = "stopped"
             report.add(OK, "stopped at the end of the path")
             return self._finish(self._make_command(stamp, 0.0, 0.0, "stopped", report, ref=(0.0, 0.0)), report), None
-        v_meas = max(odom.v_mps, 0.0)
         a0 = self._start_acceleration(v_meas)
         if self._stop is not None:
             return self._follow_stop(stamp, report), None
         if remaining <= 0.5 * cfg.v_min_mps * big_t:
             return self._begin_stop(stamp, v_meas, a0, max(remaining, 0.0), report), None
         if v_meas < cfg.v_min_mps:
+            # from rest the quickest move of d metres peaks at 1.875 d^(2/3) (j_max/60)^(1/3): beyond three
+            # times the d that peaks at v_min, no move below v_min is the quickest (and none is searched)
+            near = 3.0 * (cfg.v_min_mps / 1.875) ** 1.5 * math.sqrt(60.0 / cfg.j_max_mps3)
+            move = move_to_stop(v_meas, a0, remaining, a_max_mps2=LAUNCH_ACCEL_SHARE * cfg.a_max_mps2,
+                                j_max_mps3=cfg.j_max_mps3, dt_s=min(0.05, big_t)) if remaining <= near else None
+            rest = np.linspace(self._s_m, road.length_m, 21)
+            cap = min(cfg.v_min_mps, float(np.min(road.speed_limit(rest))), self.speed_limit_at(self._s_m))
+            if move is not None and float(move.v_mps.max()) <= cap + 1e-9:
+                # the end is nearer than a launch to v_min and a stop from it: the last metres in one move
+                self._stop, self._stop_start_ns, self._stop_ref = move, stamp, (v_meas, a0)
+                report.events.append((OK, f"end of path in {remaining:.2f} m: moving there from {v_meas:.2f} m/s "
+                                          f"and stopping, {move.t_s[-1]:.1f} s"))
+                return self._follow_stop(stamp, report), None
             # below v_min the space-domain model cannot plan: a jerk-limited launch to v_min
             v1, a1 = ramp_state(v_meas, a0, cfg.v_min_mps, big_t, accel_mps2=LAUNCH_ACCEL_SHARE * cfg.a_max_mps2,
                                 decel_mps2=cfg.safe_decel_mps2, j_max_mps3=cfg.j_max_mps3)

@@ -132,6 +132,61 @@ def final_stop(v0_mps: float, a0_mps2: float, distance_m: float, *, dt_s: float 
     )
 
 
+def _quartic_stop(v0: float, a0: float, distance_m: float, big_t: float, tau: np.ndarray) -> TimeProfile:
+    """The quartic in time from (v0, a0) to v = a = 0 over ``distance_m`` in ``big_t`` (:func:`move_to_stop`)."""
+    ta = big_t * a0
+    c = 30.0 * (distance_m / big_t - v0 / 2.0 - ta / 12.0)
+    return TimeProfile(
+        t_s=tau * big_t,
+        s_m=big_t * (v0 * (tau - tau**3 + tau**4 / 2.0) + ta * (tau**2 / 2.0 - 2.0 * tau**3 / 3.0 + tau**4 / 4.0)
+                     + c * (tau**3 / 3.0 - tau**4 / 2.0 + tau**5 / 5.0)),
+        v_mps=v0 * (1.0 - 3.0 * tau**2 + 2.0 * tau**3) + ta * (tau - 2.0 * tau**2 + tau**3)
+        + c * (tau**2 - 2.0 * tau**3 + tau**4),
+        a_mps2=(v0 * (-6.0 * tau + 6.0 * tau**2) + ta * (1.0 - 4.0 * tau + 3.0 * tau**2)
+                + c * (2.0 * tau - 6.0 * tau**2 + 4.0 * tau**3)) / big_t,
+        j_mps3=(v0 * (-6.0 + 12.0 * tau) + ta * (-4.0 + 6.0 * tau) + c * (2.0 - 12.0 * tau + 12.0 * tau**2))
+        / big_t**2,
+    )
+
+
+def move_to_stop(v0_mps: float, a0_mps2: float, distance_m: float, *, a_max_mps2: float, j_max_mps3: float,
+                 dt_s: float = 0.1) -> TimeProfile | None:
+    """
+    Return the quickest quartic move from (v0, a0) that ends at rest after exactly ``distance_m``.
+
+    The speed is the cubic of :func:`final_stop` plus c tau^2 (1 - tau)^2,
+    a bump with zero speed and acceleration at both ends, so that v0 = 0
+    works too (the cubic then cannot move at all): the length is
+    T (v0/2 + T a0/12 + c/30), and for each T that fixes c.  The shortest T
+    on a geometric grid (refined by bisection) with v >= 0, |a| <= a_max and
+    |j| <= j_max is taken.  From rest, T = (60 d / j_max)^(1/3) when the jerk
+    bounds it.  Returns None when no T up to 120 s fits (or ``distance_m``
+    <= 0).  This is the move of the last metres below v_min, where the
+    space-domain NMPC cannot plan.
+    """
+    v0, a0, d = max(float(v0_mps), 0.0), float(a0_mps2), float(distance_m)
+    if not (d > 0.0 and math.isfinite(d) and math.isfinite(v0) and math.isfinite(a0)):
+        return None
+    check = np.linspace(0.0, 1.0, 201)
+
+    def fits(big_t: float) -> bool:
+        p = _quartic_stop(v0, a0, d, big_t, check)
+        return bool(p.v_mps.min() >= -1e-9 and np.abs(p.a_mps2).max() <= a_max_mps2 * (1 + 1e-9)
+                    and np.abs(p.j_mps3).max() <= j_max_mps3 * (1 + 1e-9))
+
+    grid = np.geomspace(0.05, 120.0, 120)
+    ok = [t for t in grid if fits(float(t))]
+    if not ok:
+        return None
+    hi = float(ok[0])
+    lo = float(grid[np.searchsorted(grid, hi) - 1]) if hi > grid[0] else hi
+    for _ in range(30 if lo < hi else 0):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if fits(mid) else (mid, hi)
+    n = max(2, int(np.ceil(hi / dt_s)) + 1)
+    return _quartic_stop(v0, a0, d, hi, np.linspace(0.0, 1.0, n))
+
+
 def final_stop_feasible(v0_mps: float, a0_mps2: float, distance_m: float, *, a_max_mps2: float,
                         j_max_mps3: float) -> bool:
     """

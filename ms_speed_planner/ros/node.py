@@ -63,6 +63,15 @@ LOG_THROTTLE_S = 2.0
 """Repeated log lines of the same kind are throttled to one per this many seconds."""
 
 
+def _speed_limit_mps(value: float, percentage: bool, v_max_mps: float) -> float | None:
+    """nav2's SpeedLimit in m/s: None for 0 (no limit), nan for a value that is none (negative, > 100 %...)."""
+    if not math.isfinite(value) or value < 0.0 or (percentage and value > 100.0):
+        return math.nan
+    if value == 0.0:
+        return None
+    return v_max_mps * value / 100.0 if percentage else value
+
+
 def live_problems(cfg: PlannerConfig) -> list[str]:
     """Return the reasons why ``cfg`` could stall the live loop (empty if none)."""
     problems = []
@@ -107,6 +116,8 @@ class SpeedPlannerNode(LifecycleNode):
         self._closing = False
         self._path_seq = 0                      # paths taken in, so that an older build cannot win
         self._last_path_key: tuple | None = None
+        self._last_path_raw: bytes | None = None  # kept for a (re)configure: a latched Path arrives only once
+        self._speed_limit: tuple[float, bool] | None = None   # the last SpeedLimit taken: (value, percentage)
         self._logged: dict[str, float] = {}
         self._window = _Window()
         self._last_result: TickResult | None = None
@@ -165,7 +176,9 @@ class SpeedPlannerNode(LifecycleNode):
         """Build the solver (once), restore the passengers from ``state_file``."""
         cfg = self._config
         try:
-            session = PlannerSession(cfg, wall_time_limit=cfg.solve_timeout_s > 0.0)
+            # solve_timeout_s 0 is no wall-time limit: the session then passes it on unchanged, and a later
+            # change of the parameter applies
+            session = PlannerSession(cfg, wall_time_limit=True)
             session.warm_up()
         except MsSpeedPlannerError as exc:
             self.get_logger().error(f"configure failed: {exc}")
@@ -182,7 +195,12 @@ class SpeedPlannerNode(LifecycleNode):
                                        f"{session.estimator.msi_pct:.3f} %")
         with self._lock:
             self._session = session
-        self.get_logger().info("configured: solver built")
+            self._apply_speed_limit()
+            raw = self._last_path_raw
+            if raw is not None:   # a Path taken before: build it for this session
+                self._path_seq += 1
+                self._path_thread.submit(self._adopt_path, raw, self._path_seq, cfg, None)
+        self.get_logger().info("configured: solver built" + ("; building the path taken before" if raw else ""))
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -266,6 +284,8 @@ class SpeedPlannerNode(LifecycleNode):
             self._config = new
             if self._session is not None:
                 self._session.set_config(new)
+                if new.v_max_mps != old.v_max_mps:
+                    self._apply_speed_limit()   # a percentage limit is a share of v_max
         for name in changes:
             if getattr(old, name) != getattr(new, name):
                 self.get_logger().info(f"parameter {name}: {getattr(old, name)!r} -> {getattr(new, name)!r}")
@@ -321,6 +341,7 @@ class SpeedPlannerNode(LifecycleNode):
         if last is not None and last[0] == key and last[1] != subscription and now - last[2] < PATH_TWIN_S:
             return   # the same message through the other (latched/volatile) subscription
         self._last_path_key = (key, subscription, now)
+        self._last_path_raw = raw
         with self._lock:
             self._path_seq += 1
             seq = self._path_seq
@@ -347,9 +368,16 @@ class SpeedPlannerNode(LifecycleNode):
             self._log(WARN, "path-warning", f"path: {text}")
         with self._lock:
             session = self._session
-            if seq != self._path_seq or session is None or self._closing:
+            if seq != self._path_seq or self._closing:
                 return   # a newer path came in meanwhile
-            session.set_road(built.road, frame_id=built.frame_id, poses=built.poses)
+            if session is None:
+                kept = True
+            else:
+                kept = False
+                session.set_road(built.road, frame_id=built.frame_id, poses=built.poses)
+        if kept:
+            self._path_status(stamp, built.frame_id, True, OK, "path kept: it is used once the node is configured")
+            return
         self.get_logger().info(f"new path: {built.poses} poses, {built.road.length_m:.1f} m, frame "
                                f"'{built.frame_id}'{' (built in the path worker)' if built.in_worker else ''}")
         self._path_status(stamp, built.frame_id, True, OK, "")
@@ -358,7 +386,7 @@ class SpeedPlannerNode(LifecycleNode):
         with self._lock:
             session = self._session
             self._window.note(level, message, kind="path")
-            mode = session.mode if session is not None else "waiting"
+            mode = self._input_mode(session)
             poses = session.road_poses if session is not None else 0
             msi = session.estimator.msi_pct if session is not None else 0.0
         if message:
@@ -374,23 +402,41 @@ class SpeedPlannerNode(LifecycleNode):
             session = self._session
             cfg = self._config
             value = float(msg.speed_limit)
-            if not math.isfinite(value) or value < 0.0 or (msg.percentage and value > 100.0):
-                level, accepted, text = ERROR, False, (f"rejected speed limit {value!r}: must be 0 (none) or "
-                                                       f"> 0 {'and <= 100 %' if msg.percentage else 'm/s'}")
+            limit = _speed_limit_mps(value, bool(msg.percentage), cfg.v_max_mps)
+            if limit is not None and not (limit > 0.0 and math.isfinite(limit)):
+                unit = "%" if msg.percentage else "m/s"
+                level, accepted, text = ERROR, False, (f"rejected speed limit {value!r} {unit}: must be 0 (none) or "
+                                                       f"> 0 {'and <= 100 %' if msg.percentage else 'm/s'}"
+                                                       + (f" (it is {limit!r} m/s)" if msg.percentage else ""))
             else:
-                limit = None if value == 0.0 else (cfg.v_max_mps * value / 100.0 if msg.percentage else value)
-                if session is not None:
-                    session.set_speed_limit(limit)
+                self._speed_limit = None if limit is None else (value, bool(msg.percentage))
+                self._apply_speed_limit()
                 level, accepted = OK, True
                 text = "external speed limit cleared" if limit is None else f"external speed limit {limit:.2f} m/s"
+                if session is None:
+                    text += " (applied once configured)"
             self._window.note(level, text, kind="speed_limit")
-            mode = session.mode if session is not None else "waiting"
+            mode = self._input_mode(session)
             frame = session.road_frame if session is not None else ""
             poses = session.road_poses if session is not None else 0
         self._log(level if level != OK else WARN, "speed-limit", text, throttle=False)
         self._pub_status.publish(convert.simple_status_msg(stamp=stamp, kind="speed_limit", accepted=accepted,
                                                            level=level, mode=mode, message=text, frame_id=frame,
                                                            path_poses=poses, msi_pct=0.0))
+
+    def _apply_speed_limit(self) -> None:
+        """Give the session the last SpeedLimit taken, in m/s of the v_max in use (with the lock held)."""
+        if self._session is None:
+            return
+        request = self._speed_limit
+        self._session.set_speed_limit(None if request is None else
+                                      _speed_limit_mps(*request, self._config.v_max_mps))
+
+    def _input_mode(self, session: PlannerSession | None) -> str:
+        """The mode an input's status reports: the session's, 'inactive' while deactivated."""
+        if session is None:
+            return "waiting"
+        return session.mode if self._active else "inactive"
 
     def _on_road_limits(self, msg: RoadSpeedLimits) -> None:
         """Speed limits along the path in use (an empty message clears them)."""
@@ -410,7 +456,7 @@ class SpeedPlannerNode(LifecycleNode):
                     level, accepted, text = ERROR, False, f"rejected road speed limits: {exc}"
             self._window.note(level, text, kind="road_speed_limits")
             frame = session.road_frame if session is not None else ""
-            mode = session.mode if session is not None else "waiting"
+            mode = self._input_mode(session)
         self._log(level if level != OK else WARN, "road-limits", text, throttle=False)
         self._pub_status.publish(convert.simple_status_msg(stamp=stamp, kind="road_speed_limits", accepted=accepted,
                                                            level=level, mode=mode, message=text, frame_id=frame,

@@ -269,6 +269,11 @@ class Road:
         offset = float((ex * (py - fy) - ey * (px - fx)) / math.sqrt(seg2)) if seg2 > 0 else 0.0
         return s, offset
 
+    def same_geometry(self, other: "Road") -> bool:
+        """Return whether ``other`` is the same road: equal tables of position, heading, curvature and limits."""
+        names = ("_s", "_x", "_y", "_heading", "_curvature", "_limit_s", "_limit_mps")
+        return other is self or all(np.array_equal(getattr(self, n), getattr(other, n)) for n in names)
+
     def with_speed_limits(self, s_start_m, s_end_m, speed_limit_mps) -> "Road":
         """
         Return this road with extra speed limits over intervals of arc length (the lower limit wins).
