@@ -241,9 +241,13 @@ def read_parameter_file(path: str | os.PathLike) -> dict[str, Any]:
 
     path = Path(path)
     try:
-        doc = yaml.safe_load(path.read_text())
+        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such parameter file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a directory, not a parameter file") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {exc.start}); a parameter file is YAML") from None
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML ({exc})") from None
     if not isinstance(doc, dict) or not doc:

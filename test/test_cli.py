@@ -158,6 +158,60 @@ def test_the_output_is_checked_before_the_work(tmp_path, capsys, monkeypatch):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["done", "file.txt"]
 
 
+def test_force_never_deletes_the_input(tmp_path, capsys, monkeypatch):
+    """--out naming the input, or a directory holding it, is refused even with --force; the input stays."""
+    import ms_speed_planner.core.simulation as simulation
+
+    monkeypatch.setattr(simulation, "plan_route", lambda *a, **k: pytest.fail("planned"))
+    road = tmp_path / "in" / "road.csv"
+    road.parent.mkdir()
+    road.write_bytes(ROUTE.read_bytes())
+    for command, out, word in ((["plan", "--route", str(road)], road, "is the input"),
+                               (["plan", "--route", str(road)], road.parent, "holds the input"),
+                               (["make-bag", "--route", str(road)], road.parent, "holds the input"),
+                               (["replay", "--bag", str(road.parent)], road.parent, "is the input"),
+                               (["evaluate", "--profile", str(road)], road.parent, "holds the input"),
+                               (["sweep", "--route", str(road)], road.parent, "holds the input")):
+        fails(capsys, [*command, "--out", str(out), "--force"], word, names=str(out))
+    assert road.read_bytes() == ROUTE.read_bytes()
+
+
+def test_sweep_refuses_an_existing_output_and_bad_options_before_the_work(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    (out / "runs").mkdir(parents=True)
+    base = ["sweep", "--route", str(ROUTE), "--quiet"]
+    fails(capsys, [*base, "--out", str(out)], "already exists", "--resume", "--force")
+    fresh = ["--out", str(tmp_path / "fresh")]
+    fails(capsys, [*base, *fresh, "--weights", "min_time=1,5"], "min_time has no weight")
+    fails(capsys, [*base, *fresh, "--scheduler", "notaurl"], "not a scheduler address")
+    fails(capsys, [*base, *fresh, "--start-m", "nan"], "--start-m nan")
+    fails(capsys, [*base, *fresh, "--start-m", "99999"], "beyond the end")
+    fails(capsys, [*base, *fresh, "--resume", "--force"], "choose one")
+    assert not (tmp_path / "fresh").exists() and sorted(p.name for p in out.iterdir()) == ["runs"]
+
+
+def test_options_checked_before_the_work(tmp_path, capsys):
+    """Topics, durations and parameter files: a clean error naming the option, nothing written."""
+    config = tmp_path / "utf16.yaml"
+    config.write_bytes(b"\xff\xfeplanner")
+    fails(capsys, ["plan", "--route", str(ROUTE), "--out", str(tmp_path / "p"), "--config", str(config)],
+          "not UTF-8", names=str(config))
+    fails(capsys, ["plan", "--route", str(ROUTE), "--out", str(tmp_path / "p"), "--config", str(tmp_path)],
+          "is a directory", names=str(tmp_path))
+    bag = ["--bag", str(tmp_path / "no_bag"), "--out", str(tmp_path / "r")]
+    fails(capsys, ["replay", *bag, "--path-topic", "/odom"], "--path-topic and --odom-topic are both /odom")
+    fails(capsys, ["make-bag", "--route", str(ROUTE), "--out", str(tmp_path / "b"), "--odom-topic", "/path"],
+          "--path-topic and --odom-topic are both /path")
+    for args, expected in ((["make-bag", "--route", str(ROUTE), "--out", str(tmp_path / "b"), "--path-topic", "bad!"],
+                            "is not a ROS topic name"),
+                           (["replay", *bag, "--closed-loop", "--max-duration-s", "nan"], "positive number"),
+                           (["replay", *bag, "--replay-speed", "-1"], "must be >= 0")):
+        with pytest.raises(SystemExit) as exc:
+            cli.main(args)
+        assert exc.value.code == 2 and expected in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["utf16.yaml"]
+
+
 # --- a full disk ---------------------------------------------------------------------------------------
 
 class _FullDisk(io.StringIO):
@@ -649,3 +703,12 @@ def test_plan_to_an_msi_target_writes_the_search(tmp_path, capsys):
     assert summary["travel_time_s"] == pytest.approx(min(t["travel_time_s"] for t in record["trials"]
                                                          if t["msi_max_pct"] <= 5.0), rel=1e-9)
     assert "comfort budget 5 %" in capsys.readouterr().out
+
+
+def test_a_bag_directory_named_like_sqlite_is_still_mcap(tmp_path, capsys):
+    from ms_speed_planner.io.bag import bag_info
+
+    out = tmp_path / "drive.db3"
+    assert cli.main(["make-bag", "--route", str(ROUTE), "--start-m", "7450", "--end-m", "7480", "--out",
+                     str(out)]) == 0
+    assert "(mcap," in capsys.readouterr().out and bag_info(out).storage == "mcap"

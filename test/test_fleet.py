@@ -111,8 +111,10 @@ def test_fleet_layout_names_every_run_once(two_roads):
     flat = plan_fleet(two_roads[:1], runs, base=PlannerConfig(), flat=True)
     assert [r.relpath for r in flat] == ["runs/min_time-0", "runs/adaptive-10", "runs/adaptive-100"]
     assert flat[0].row()["susceptibility"] == 0.85  # the config's, named in the table
-    twice = plan_fleet(two_roads[:1], sweep_runs({"min_time": [0.0, 5.0]}), base=PlannerConfig())
-    assert len(twice) == 1  # min_time has no weight: one run
+    twice = plan_fleet(two_roads[:1], sweep_runs({"min_time": [0.0, 0.0], "ms": [0.1, 0.1]}), base=PlannerConfig())
+    assert [r.relpath for r in twice] == ["runs/north/min_time-0", "runs/north/ms-0.1"]  # each value once
+    with pytest.raises(ConfigError, match="min_time has no weight"):   # a weight it would silently drop
+        sweep_runs({"min_time": [0.0, 5.0]})
     with pytest.raises(ConfigError, match="share the directory"):
         plan_fleet(two_roads, sweep_runs({"ms": [0.1, 0.1000001]}), base=PlannerConfig())
     with pytest.raises(ConfigError, match="susceptibility"):

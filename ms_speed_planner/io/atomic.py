@@ -40,17 +40,25 @@ def _umask() -> int:
     return mask
 
 
+_VERB = {"writing": "write", "creating": "create", "using": "use", "reading": "read"}
+
+
 def describe_os_error(exc: OSError, path: Path, doing: str = "writing") -> str:
-    """Return a message naming ``path`` for an OSError ("disk full writing ..." for ENOSPC)."""
+    """
+    Return a message naming ``path`` for an OSError ("disk full writing ..." for ENOSPC).
+
+    ``doing`` is a gerund: "writing", "creating", "using" or "reading".
+    """
     if exc.errno == errno.ENOSPC:
         return f"disk full {doing} {path}"
     if exc.errno == errno.EDQUOT:
         return f"disk quota exceeded {doing} {path}"
-    return f"{path}: cannot {doing.replace('writing', 'write')} ({exc.strerror or exc})"
+    return f"{path}: cannot {_VERB.get(doing, doing)} it ({exc.strerror or exc})"
 
 
 def check_output(destination: str | os.PathLike, *, overwrite: bool = False, create_parents: bool = True,
-                 error: type[MsSpeedPlannerError] = OutputError) -> Path:
+                 error: type[MsSpeedPlannerError] = OutputError,
+                 inputs: Iterable[str | os.PathLike | None] = ()) -> Path:
     """
     Check, before any work starts, that ``destination`` can be written.
 
@@ -64,6 +72,10 @@ def check_output(destination: str | os.PathLike, *, overwrite: bool = False, cre
         Missing parent directories will be created (else they are an error).
     error : exception class
         Raised with the reason.
+    inputs : iterable of path-like
+        The command's input files (None entries are skipped): a destination
+        that is one of them, or a directory holding one, is an error, also
+        with ``overwrite`` (replacing it would delete the input).
 
     Returns
     -------
@@ -71,6 +83,16 @@ def check_output(destination: str | os.PathLike, *, overwrite: bool = False, cre
         ``destination``.
     """
     dest = Path(destination)
+    if os.path.lexists(dest):
+        target = dest.resolve()
+        for given in inputs:
+            if given is None or not os.path.lexists(given):
+                continue
+            source = Path(given).resolve()
+            if source == target or target in source.parents:
+                what = "is" if source == target else "holds"
+                raise error(f"{dest}: it {what} the input {given}; choose another output (replacing it would "
+                            "delete the input)")
     if (dest.exists() or dest.is_symlink()) and not overwrite:
         raise error(f"{dest}: already exists; choose another output or pass --force to replace it")
     parent = dest.parent if str(dest.parent) else Path(".")

@@ -127,7 +127,7 @@ class BagReader:
             count = (prev.count if prev else 0) + int(conn.msgcount)
             topics[conn.topic] = TopicInfo(conn.topic, conn.msgtype, count)
         if self.path.is_dir():
-            storage = "sqlite3" if any(self.path.glob("*.db3*")) else "mcap"
+            storage = "sqlite3" if any(p.suffix == ".db3" for p in self.path.iterdir()) else "mcap"
             layout = "rosbag2"
         else:
             storage = "mcap" if self.path.suffix == ".mcap" else "sqlite3"

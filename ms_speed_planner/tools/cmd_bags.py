@@ -13,7 +13,7 @@ from pathlib import Path
 
 from ms_speed_planner.core.evaluation import evaluate_profile
 from ms_speed_planner.io.road_files import BUNDLED_ROUTES_DIR
-from ms_speed_planner.tools.cmd_plan import _add_config_arguments  # noqa: F401
+from ms_speed_planner.tools.cmd_plan import _add_config_arguments, _config_from_args
 from ms_speed_planner.tools.options import (
     EXIT_INTERRUPTED,
     PROG,
@@ -21,8 +21,13 @@ from ms_speed_planner.tools.options import (
     _add_progress_arguments,
     _add_section_arguments,
     _Aliased,
+    _distinct_topics,
+    _nonnegative,
+    _nonnegative_finite,
+    _positive_seconds,
     _section,
     _signals,
+    _topic_name,
 )
 from ms_speed_planner.tools.progress import Progress, progress_mode
 
@@ -77,8 +82,9 @@ def _add_make_bag(subparsers) -> None:
                    help="distance between Path poses (default: %(default)s)")
     p.add_argument("--path-period-s", type=float, default=0.0,
                    help="repeat the Path every this many seconds (default: 0, once)")
-    p.add_argument("--path-topic", default=DEFAULT_PATH_TOPIC, help="default: %(default)s")
-    p.add_argument("--odom-topic", default=DEFAULT_ODOM_TOPIC, help="default: %(default)s")
+    p.add_argument("--path-topic", type=_topic_name, default=DEFAULT_PATH_TOPIC, help="default: %(default)s")
+    p.add_argument("--odom-topic", type=_topic_name, default=DEFAULT_ODOM_TOPIC, help="default: %(default)s")
+    _add_config_arguments(p)
     p.add_argument("--start-time-s", type=float, default=DEFAULT_START_TIME_S,
                    help="bag time of the first message, s since the epoch (default: 2025-01-01T00:00:00Z)")
     _add_progress_arguments(p)
@@ -86,14 +92,14 @@ def _add_make_bag(subparsers) -> None:
 
 
 def _cmd_make_bag(args: argparse.Namespace) -> int:
-    from ms_speed_planner.config import load_config
     from ms_speed_planner.errors import BagError
     from ms_speed_planner.io.bag import bag_info
     from ms_speed_planner.io.road_files import load_road
     from ms_speed_planner.tools.make_bag import make_drive_bag
 
-    _signals.will_write(args.out, force=args.force, error=BagError)
-    config = load_config()
+    _distinct_topics(path_topic=args.path_topic, odom_topic=args.odom_topic)
+    _signals.will_write(args.out, force=args.force, error=BagError, inputs=[args.route, args.config])
+    config = _config_from_args(args)  # the road's smoothing, gap and v_min checks, as plan reads it
     road = load_road(args.route, smoothing_m=config.road_smoothing_m, max_gap_m=config.road_max_gap_m,
                      v_min_mps=config.v_min_mps)
     full = road.length_m
@@ -141,12 +147,13 @@ def _add_replay_arguments(p) -> None:
                    help="override one node parameter (repeatable), e.g. --param c_ms:=0.1")
     p.add_argument("--config", type=Path, default=None, metavar="FILE.yaml",
                    help="parameter file of the node (default: the package's config/ms_speed_planner.yaml)")
-    p.add_argument("--path-topic", default=DEFAULT_PATH_TOPIC, help="nav_msgs/Path topic (default: %(default)s)")
-    p.add_argument("--odom-topic", default=DEFAULT_ODOM_TOPIC,
+    p.add_argument("--path-topic", type=_topic_name, default=DEFAULT_PATH_TOPIC,
+                   help="nav_msgs/Path topic (default: %(default)s)")
+    p.add_argument("--odom-topic", type=_topic_name, default=DEFAULT_ODOM_TOPIC,
                    help="nav_msgs/Odometry topic (default: %(default)s)")
-    p.add_argument("--tracking-time-constant-s", type=float, default=0.0, metavar="TAU",
+    p.add_argument("--tracking-time-constant-s", type=_nonnegative_finite, default=0.0, metavar="TAU",
                    help="closed loop: first-order lag of the simulated vehicle (default: 0, ideal tracking)")
-    p.add_argument("--max-duration-s", type=float, default=None,
+    p.add_argument("--max-duration-s", type=_positive_seconds, default=None,
                    help="closed loop: give up after this much simulated time (default: 3 x the recording)")
     _add_progress_arguments(p)
 
@@ -202,6 +209,7 @@ def _run_replay(args: argparse.Namespace, *, bag: Path, out: Path, closed_loop: 
     from ms_speed_planner.config import parse_override
     from ms_speed_planner.ros.replay import replay
 
+    _distinct_topics(path_topic=args.path_topic, odom_topic=args.odom_topic)
     overrides = dict(parse_override(text) for text in args.param)
     progress = Progress("replay", 0.0, unit="s of simulated time", decimals=0, mode=progress_mode(args.quiet),
                         interval_s=args.progress_interval_s)
@@ -251,7 +259,7 @@ def _add_replay(subparsers) -> None:
     p.add_argument("--bag", required=True, type=Path, metavar="BAG",
                    help="input: rosbag2 directory (MCAP or SQLite3) or a plain .mcap file")
     p.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory")
-    p.add_argument("--replay-speed", "--rate", dest="replay_speed", type=float, default=1.0, action=_Aliased,
+    p.add_argument("--replay-speed", "--rate", dest="replay_speed", type=_nonnegative, default=1.0, action=_Aliased,
                    deprecated=("--rate",),
                    help="simulated seconds per wall second, at most (default: 1; 0 or inf: as fast as possible); "
                         "--rate is the deprecated name")
@@ -263,7 +271,7 @@ def _add_replay(subparsers) -> None:
 def _cmd_replay(args: argparse.Namespace) -> int:
     from ms_speed_planner.errors import BagError
 
-    _signals.will_write(args.out, force=args.force, error=BagError)
+    _signals.will_write(args.out, force=args.force, error=BagError, inputs=[args.bag, args.config])
     return _run_replay(args, bag=args.bag, out=args.out, closed_loop=args.closed_loop, rate=args.replay_speed)
 
 
@@ -279,7 +287,7 @@ def _add_demo(subparsers) -> None:
                    help="output directory (default: %(default)s)")
     p.add_argument("--bag", type=Path, default=None, metavar="BAG",
                    help="bag to replay (default: the bundled bags/furka_climb)")
-    p.add_argument("--replay-speed", "--rate", dest="replay_speed", type=float, default=0.0, action=_Aliased,
+    p.add_argument("--replay-speed", "--rate", dest="replay_speed", type=_nonnegative, default=0.0, action=_Aliased,
                    deprecated=("--rate",), help="speed cap (default: 0, as fast as possible; --rate: the "
                                                 "deprecated name)")
     _add_replay_arguments(p)
@@ -301,7 +309,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from ms_speed_planner.io.road_files import load_road
     from ms_speed_planner.tools.make_bag import make_drive_bag
 
-    _signals.will_write(args.out, force=args.force, error=BagError)
+    _signals.will_write(args.out, force=args.force, error=BagError, inputs=[args.bag or DEMO_BAG, args.config])
     given = {text.split(":=", 1)[0] for text in args.param}
     args.param = [f"{k}:={v}" for k, v in DEMO_OVERRIDES.items() if k not in given] + list(args.param)
     tmp = None

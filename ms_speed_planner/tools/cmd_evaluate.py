@@ -21,6 +21,7 @@ from ms_speed_planner.tools.options import (
     _Aliased,
     _same_file,
     _signals,
+    _topic_name,
 )
 
 # --- CSV files -------------------------------------------------------------------------------------
@@ -139,7 +140,7 @@ def _add_evaluate(subparsers) -> None:
                         deprecated=("--input",), help="profile CSV to evaluate (--input: the deprecated name)")
     source.add_argument("--bag", type=Path, metavar="BAG",
                         help="recorded drive: rosbag2 directory (MCAP or SQLite3) or a plain .mcap file")
-    p.add_argument("--odom-topic", default=DEFAULT_ODOM_TOPIC,
+    p.add_argument("--odom-topic", type=_topic_name, default=DEFAULT_ODOM_TOPIC,
                    help="with --bag: the nav_msgs/Odometry topic (default: %(default)s)")
     p.add_argument("--out", "--output", dest="out", required=True, type=Path, metavar="OUT.csv", action=_Aliased,
                    deprecated=("--output",), help="CSV file to write (--output: the deprecated name)")
@@ -153,7 +154,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     source = args.profile if args.profile is not None else args.bag
     if _same_file(args.out, source):
         raise OutputError(f"{args.out}: is the input; evaluate writes a new file (choose another --out)")
-    _signals.will_write(args.out, force=args.force, create_parents=False)
+    _signals.will_write(args.out, force=args.force, create_parents=False, inputs=[source])
     if args.profile is not None:
         ev = _evaluate_csv(args.profile, args.out, iso_filter=args.iso_filter, force=args.force)
     else:

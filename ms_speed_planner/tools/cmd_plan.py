@@ -5,10 +5,13 @@
 from __future__ import annotations
 
 import argparse
+import math
+import shutil
 import sys
 from pathlib import Path
 
-from ms_speed_planner.errors import ConfigError, InputError
+from ms_speed_planner.errors import ConfigError, InputError, OutputError
+from ms_speed_planner.io.atomic import check_output
 from ms_speed_planner.tools.options import (
     PROG,
     _add_force_argument,
@@ -92,7 +95,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
             raise ConfigError(f"--msi-target {args.msi_target:g}: {exc}") from None
         if not args.msi_target > 0.0:
             raise ConfigError(f"--msi-target {args.msi_target:g}: must be > 0 %")
-    _signals.will_write(args.out, force=args.force)
+    _signals.will_write(args.out, force=args.force, inputs=[args.route, args.config])
     road = load_road(args.route, smoothing_m=config.road_smoothing_m, max_gap_m=config.road_max_gap_m,
                      v_min_mps=config.v_min_mps)
     road, section = _section(road, args.start_m, args.end_m)
@@ -157,16 +160,18 @@ def _plan_budget(args: argparse.Namespace, config, road, section) -> int:
 
 
 def _parse_weights(texts: list[str]) -> dict[str, list[float]] | None:
-    """Parse ``cost=w1,w2`` items into a mapping (None when there are none)."""
+    """Parse ``cost=w1,w2`` items (a bare ``cost``: its built-in grid) into a mapping (None when there are none)."""
     from ms_speed_planner.errors import ConfigError
+    from ms_speed_planner.tools.sweep import DEFAULT_BASELINES, DEFAULT_WEIGHTS
 
     if not texts:
         return None
+    grid = {**DEFAULT_WEIGHTS, **DEFAULT_BASELINES}
     weights: dict[str, list[float]] = {}
     for text in texts:
         cost, sep, values = text.partition("=")
         try:
-            weights[cost] = [float(v) for v in values.split(",")] if sep else [0.0]
+            weights[cost] = [float(v) for v in values.split(",")] if sep else list(grid.get(cost, (0.0,)))
         except ValueError:
             raise ConfigError(f"--weights {text!r}: expected cost=w1,w2,... with numbers") from None
     return weights
@@ -206,6 +211,9 @@ def _add_sweep(subparsers) -> None:
                    help="worker processes of the embedded cluster (default: the number of cores)")
     p.add_argument("--resume", action="store_true",
                    help="keep the runs already complete in DIR for the same road file and parameters")
+    p.add_argument("--force", action="store_true",
+                   help="delete an existing DIR first; without it (or --resume) an existing, non-empty DIR is an "
+                        "error")
     p.add_argument("--no-profile", action="store_true",
                    help="write only each run's summary.json (no profile.csv, profile.png or MSI curve plots)")
     p.add_argument("--no-plot", action="store_true", help="no profile.png per run")
@@ -223,6 +231,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     from ms_speed_planner.tools.fleet import (
         FleetInterrupted,
         RunProgress,
+        check_scheduler_address,
         find_roads,
         plan_fleet,
         run_fleet,
@@ -249,13 +258,34 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if args.jobs is not None and (args.scheduler is not None or args.jobs < 1):
         raise ConfigError("--jobs sets the embedded cluster's workers (>= 1); with --scheduler the cluster's "
                           "workers run the sweep: drop --jobs" if args.scheduler else f"--jobs {args.jobs}: must be >= 1")
+    for option, value in (("--start-m", args.start_m), ("--end-m", args.end_m)):
+        if value is not None and not math.isfinite(value):
+            raise ConfigError(f"{option} {value}: must be a finite arc length [m]")
     if (args.start_m is not None and args.start_m < 0) or (
             args.start_m is not None and args.end_m is not None and args.end_m <= args.start_m):
         raise ConfigError(f"--start-m {args.start_m} / --end-m {args.end_m}: need 0 <= start < end")
+    if args.scheduler is not None:
+        check_scheduler_address(args.scheduler)
+    if args.resume and args.force:
+        raise ConfigError("--resume keeps the runs in DIR, --force deletes them: choose one")
     if args.out.exists() and not args.out.is_dir():
         raise InputError(f"--out {args.out}: exists and is not a directory")
     flat = len(args.route) == 1 and not args.routes
     roads = find_roads(args.route, args.routes)
+    if args.start_m is not None:   # every road must reach the section's start, as plan checks it
+        from ms_speed_planner.io.road_files import load_road
+
+        for road_file in roads:
+            length = load_road(road_file.path, smoothing_m=config.road_smoothing_m, max_gap_m=config.road_max_gap_m,
+                               v_min_mps=config.v_min_mps).length_m
+            if args.start_m >= length:
+                raise ConfigError(f"--start-m {args.start_m:g}: beyond the end of {road_file.path} ({length:.1f} m)")
+    if args.out.is_dir() and any(args.out.iterdir()) and not args.resume:
+        if not args.force:
+            raise OutputError(f"{args.out}: already exists; pass --resume to finish that sweep, --force to "
+                              "replace it, or choose another --out")
+        check_output(args.out, overwrite=True, inputs=[*(r.path for r in roads), args.config])
+        shutil.rmtree(args.out)
     fleet = plan_fleet(roads, runs, base=config, susceptibilities=susceptibilities, start_m=args.start_m,
                        end_m=args.end_m, flat=flat)
     profiles = not args.no_profile

@@ -519,9 +519,24 @@ def _start_local_cluster(n_workers: int):
     return cluster, client
 
 
+def check_scheduler_address(address: str) -> None:
+    """Raise InputError unless ``address`` reads as a Dask scheduler address (``tcp://HOST:PORT``, ``HOST:PORT``)."""
+    from distributed.comm import parse_address
+    from distributed.comm.addressing import parse_host_port
+
+    try:
+        scheme, location = parse_address(address)
+        if scheme in ("tcp", "tls"):
+            parse_host_port(location)
+    except ValueError as exc:
+        raise InputError(f"--scheduler {address!r}: not a scheduler address ({exc}); expected tcp://HOST:PORT") \
+            from None
+
+
 def _connect(address: str, out: Path, log: Callable[[str], None]):
     from distributed import Client
 
+    check_scheduler_address(address)
     try:
         client = Client(address, timeout="10s", set_as_default=False)
     except (OSError, TimeoutError) as exc:

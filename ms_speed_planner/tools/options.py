@@ -7,12 +7,13 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 import signal
 import sys
 import threading
 from pathlib import Path
 
-from ms_speed_planner.errors import ConfigError, MsSpeedPlannerError, OutputError
+from ms_speed_planner.errors import ConfigError, InputError, MsSpeedPlannerError, OutputError
 from ms_speed_planner.io.atomic import check_output, remove_all_staging
 
 PROG = "ms-speed-planner"
@@ -86,9 +87,9 @@ class _Signals:
             raise CommandInterrupted(self.received)
 
     def will_write(self, path: Path, *, force: bool, create_parents: bool = True,
-                   error: type[MsSpeedPlannerError] = OutputError) -> Path:
+                   error: type[MsSpeedPlannerError] = OutputError, inputs=()) -> Path:
         """Check the output ``path`` before the work starts (:func:`check_output`) and name it in messages."""
-        check_output(path, overwrite=force, create_parents=create_parents, error=error)
+        check_output(path, overwrite=force, create_parents=create_parents, error=error, inputs=inputs)
         self.output, self.output_existed = Path(path), os.path.lexists(path)
         return Path(path)
 
@@ -133,6 +134,48 @@ def _positive_seconds(text: str) -> float:
     if not (value > 0.0 and math.isfinite(value)):
         raise argparse.ArgumentTypeError(f"{text!r} must be a positive number of seconds")
     return value
+
+
+def _nonnegative(text: str) -> float:
+    """A number >= 0 (inf allowed: 'as fast as possible' where an option says so)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value >= 0.0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return value
+
+
+def _nonnegative_finite(text: str) -> float:
+    value = _nonnegative(text)
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number >= 0")
+    return value
+
+
+_TOPIC = re.compile(r"/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*")
+
+
+def _topic_name(text: str) -> str:
+    """A ROS 2 topic name, absolute or relative (tokens of letters, digits and _, not starting with a digit)."""
+    if not _TOPIC.fullmatch(text):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a ROS topic name (tokens of letters, digits and _, "
+                                         "not starting with a digit, separated by /)")
+    return text
+
+
+def _distinct_topics(**topics: str) -> None:
+    """Raise InputError when two of the named topic options are the same topic."""
+    seen: dict[str, str] = {}
+    for option, topic in topics.items():
+        if topic is None:
+            continue
+        key = "/" + topic.lstrip("/")
+        if key in seen:
+            raise InputError(f"--{seen[key].replace('_', '-')} and --{option.replace('_', '-')} are both {topic}: "
+                             "each input needs its own topic")
+        seen[key] = option
 
 
 def _add_force_argument(p) -> None:

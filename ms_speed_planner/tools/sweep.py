@@ -98,11 +98,13 @@ def sweep_runs(weights: Mapping[str, Sequence[float]] | None = None, *, baseline
         if cost not in COST_NAMES and cost not in BASELINE_NAMES:
             raise ConfigError(f"unknown cost {cost!r} in the sweep; choose from {', '.join(COST_NAMES)} "
                               f"(or a baseline: {', '.join(BASELINE_NAMES)})")
-        for w in values:
+        if cost in ("min_time", "human") and any(w != 0.0 for w in values):
+            raise ConfigError(f"{cost} has no weight: name it without values (--weights {cost})")
+        for w in dict.fromkeys(values):   # each value once, in the order given
             if not np.isfinite(w) or w < 0 or (cost == "lateral_cap" and w <= 0):
                 raise ConfigError(f"sweep weight {w!r} of {cost} must be finite and "
                                   f"{'> 0 (the cap [m/s^2])' if cost == 'lateral_cap' else '>= 0'}")
-            runs.append(SweepRun(cost, 0.0 if cost in ("min_time", "human") else float(w)))
+            runs.append(SweepRun(cost, float(w)))
     return runs
 
 
