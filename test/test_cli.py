@@ -198,6 +198,10 @@ def test_options_checked_before_the_work(tmp_path, capsys):
           "not UTF-8", names=str(config))
     fails(capsys, ["plan", "--route", str(ROUTE), "--out", str(tmp_path / "p"), "--config", str(tmp_path)],
           "is a directory", names=str(tmp_path))
+    fails(capsys, ["plan", "--route", str(ROUTE), "--out", str(tmp_path / "p"), "--budget-method", "weight"],
+          "belong to --msi-target")
+    fails(capsys, ["evaluate", "--profile", str(config), "--out", str(tmp_path / "e.csv"), "--odom-topic", "/odom"],
+          "does not apply to --profile")
     bag = ["--bag", str(tmp_path / "no_bag"), "--out", str(tmp_path / "r")]
     fails(capsys, ["replay", *bag, "--path-topic", "/odom"], "--path-topic and --odom-topic are both /odom")
     fails(capsys, ["make-bag", "--route", str(ROUTE), "--out", str(tmp_path / "b"), "--odom-topic", "/path"],

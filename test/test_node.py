@@ -462,3 +462,8 @@ def test_a_configuration_that_could_stall_the_loop_is_refused_at_start(tmp_path)
     with ros_domain(tmp_path) as domain, NodeProcess(domain, {"solve_timeout_s": 2.0}) as proc:
         code = proc.proc.wait(timeout=50.0)
         assert code == 1 and "tick period" in proc.text(), proc.text()[-2000:]
+    missing = tmp_path / "no_such_params.yaml"
+    with ros_domain(tmp_path) as domain, NodeProcess(domain, extra_args=["--params-file", str(missing)]) as proc:
+        code = proc.proc.wait(timeout=50.0)
+        text = proc.text()
+        assert code == 1 and "cannot start" in text and str(missing) in text and "Traceback" not in text, text

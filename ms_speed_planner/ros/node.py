@@ -676,7 +676,11 @@ def _run(args: list[str] | None) -> int:
     parent = os.environ.get("MS_SPEED_PLANNER_PARENT_PID")
     if parent and parent.isdigit():
         threading.Thread(target=_watch_parent, args=(int(parent),), name="parent-watch", daemon=True).start()
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except Exception as exc:  # noqa: BLE001 - rcl's RCLError: a bad --ros-args (a missing --params-file...)
+        print(f"[{NODE_NAME}] cannot start: {exc}", file=sys.stderr)
+        return 1
     node = None
     executor = None
     code = 0

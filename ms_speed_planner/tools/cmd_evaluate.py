@@ -12,7 +12,7 @@ from pathlib import Path
 
 from ms_speed_planner.config import ISO_FILTER_NAMES
 from ms_speed_planner.core.evaluation import PROFILE_COLUMNS, evaluate_profile
-from ms_speed_planner.errors import MsSpeedPlannerError, OutputError, ProfileError
+from ms_speed_planner.errors import InputError, MsSpeedPlannerError, OutputError, ProfileError
 from ms_speed_planner.io.atomic import write_csv_atomic
 from ms_speed_planner.tools.options import (
     EVALUATION_COLUMNS,
@@ -140,8 +140,8 @@ def _add_evaluate(subparsers) -> None:
                         deprecated=("--input",), help="profile CSV to evaluate (--input: the deprecated name)")
     source.add_argument("--bag", type=Path, metavar="BAG",
                         help="recorded drive: rosbag2 directory (MCAP or SQLite3) or a plain .mcap file")
-    p.add_argument("--odom-topic", type=_topic_name, default=DEFAULT_ODOM_TOPIC,
-                   help="with --bag: the nav_msgs/Odometry topic (default: %(default)s)")
+    p.add_argument("--odom-topic", type=_topic_name, default=None,
+                   help=f"with --bag: the nav_msgs/Odometry topic (default: {DEFAULT_ODOM_TOPIC})")
     p.add_argument("--out", "--output", dest="out", required=True, type=Path, metavar="OUT.csv", action=_Aliased,
                    deprecated=("--output",), help="CSV file to write (--output: the deprecated name)")
     _add_force_argument(p)
@@ -152,14 +152,18 @@ def _add_evaluate(subparsers) -> None:
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     source = args.profile if args.profile is not None else args.bag
+    if args.profile is not None and args.odom_topic is not None:
+        raise InputError("--odom-topic reads a bag: it does not apply to --profile")
     if _same_file(args.out, source):
         raise OutputError(f"{args.out}: is the input; evaluate writes a new file (choose another --out)")
     _signals.will_write(args.out, force=args.force, create_parents=False, inputs=[source])
     if args.profile is not None:
         ev = _evaluate_csv(args.profile, args.out, iso_filter=args.iso_filter, force=args.force)
     else:
-        ev = _evaluate_bag(args.bag, args.out, odom_topic=args.odom_topic, iso_filter=args.iso_filter,
-                           force=args.force)
+        from ms_speed_planner.interface import DEFAULT_ODOM_TOPIC
+
+        ev = _evaluate_bag(args.bag, args.out, odom_topic=args.odom_topic or DEFAULT_ODOM_TOPIC,
+                           iso_filter=args.iso_filter, force=args.force)
     print(f"duration {ev.duration_s:.1f} s, max MSI {ev.msi_max_pct:.2f} %, "
           f"max ISO MSI {ev.msi_iso_max_pct:.2f} %")
     return 0

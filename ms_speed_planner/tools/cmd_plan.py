@@ -56,7 +56,7 @@ def _add_plan(subparsers) -> None:
                    help="comfort budget: the fastest profile whose peak MSI stays at or below X %% (searches the ms "
                         "cost's weight, then a weight schedule along the road; --cost and --weight do not apply); "
                         "DIR/budget.json records the search")
-    p.add_argument("--budget-method", choices=("schedule", "weight"), default="schedule",
+    p.add_argument("--budget-method", choices=("schedule", "weight"), default=None,
                    help="with --msi-target: schedule (a C_MS schedule along the road, the default) or weight (one "
                         "C_MS for the whole road, the floor)")
     p.add_argument("--msi-after-arrival", action="store_true",
@@ -86,6 +86,8 @@ def _cmd_plan(args: argparse.Namespace) -> int:
             config = config.replace(**{field: args.weight})
         except ConfigError as exc:
             raise ConfigError(f"--weight {args.weight:g}: {exc}") from None
+    if args.msi_target is None and (args.budget_method is not None or args.msi_after_arrival):
+        raise ConfigError("--budget-method and --msi-after-arrival belong to --msi-target: add it, or drop them")
     if args.msi_target is not None:
         if args.cost is not None or args.weight is not None:
             raise ConfigError("--msi-target chooses the cost and its weight: drop --cost/--weight")
@@ -139,7 +141,7 @@ def _plan_budget(args: argparse.Namespace, config, road, section) -> int:
             print(f"budget {args.msi_target:g} %: {t.stage} C_MS {t.c_ms:.4g}: peak {t.msi_max_pct:.3f} %, "
                   f"{t.travel_time_s / 60:.2f} min", file=sys.stderr, flush=True)
 
-    plan = plan_to_target(road, config.replace(msi_target_pct=0.0), args.msi_target, method=args.budget_method,
+    plan = plan_to_target(road, config.replace(msi_target_pct=0.0), args.msi_target, method=args.budget_method or "schedule",
                           after_arrival=args.msi_after_arrival, progress=trial)
     _signals.check()
     used = plan.schedule.config(config)
