@@ -405,3 +405,14 @@ def test_a_huge_yaw_rate_or_a_vehicle_far_before_the_path_is_a_fault_not_an_exce
     s.set_road(straight(), frame_id="map")
     r = Drive(s, v_mps=15.0, x_m=-1000.0).advance(3)
     assert all(x.level == ERROR and "from the path" in x.message for x in r)
+
+
+def test_a_new_path_s_limits_bound_the_watchdog_stop_before_any_odometry_on_it(session):
+    d = Drive(session, v_mps=20.0)
+    d.advance(40)
+    x = np.array([0.0, 3000.0])
+    session.set_road(Road.from_points(x, np.zeros(2), speed_limit_mps=[5.0, 5.0], source="<5 m/s>"),
+                     frame_id="map")
+    last = d.results[-1].stamp_ns
+    stops = [session.watchdog(last + int((0.6 + 0.1 * k) * NS)) for k in range(5)]
+    assert all(r.mode == "stale" and r.command.v_mps <= 5.0 + 1e-9 for r in stops)

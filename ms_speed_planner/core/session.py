@@ -354,7 +354,8 @@ class PlannerSession:
         self._planner.set_road(road, self._config)
         self.road, self._base_road, self.road_frame, self.road_poses = road, road, frame_id, int(poses)
         self._start_preplan()  # comfort budget (msi_target_pct > 0 only)
-        self._s_m = None
+        last = self._last_sample   # where the vehicle was, on the new road: the limits there apply at once
+        self._s_m = float(road.project(last.x_m, last.y_m)[0]) if last is not None else None
         self._stop = None
         self._stop_start_ns = 0
         if self.mode in ("stopping", "stopped", "waiting"):
