@@ -639,14 +639,15 @@ class PlannerSession:
             near = 3.0 * (cfg.v_min_mps / 1.875) ** 1.5 * math.sqrt(60.0 / cfg.j_max_mps3)
             move = move_to_stop(v_meas, a0, remaining, a_max_mps2=LAUNCH_ACCEL_SHARE * cfg.a_max_mps2,
                                 j_max_mps3=cfg.j_max_mps3, dt_s=min(0.05, big_t)) if remaining <= near else None
-            rest = np.linspace(self._s_m, road.length_m, 21)
-            cap = min(cfg.v_min_mps, float(np.min(road.speed_limit(rest))), self.speed_limit_at(self._s_m))
-            if move is not None and float(move.v_mps.max()) <= cap + 1e-9:
-                # the end is nearer than a launch to v_min and a stop from it: the last metres in one move
-                self._stop, self._stop_start_ns, self._stop_ref = move, stamp, (v_meas, a0)
-                report.events.append((OK, f"end of path in {remaining:.2f} m: moving there from {v_meas:.2f} m/s "
-                                          f"and stopping, {move.t_s[-1]:.1f} s"))
-                return self._follow_stop(stamp, report), None
+            if move is not None:
+                ahead = road.speed_limit(np.linspace(self._s_m, road.length_m, 21))
+                cap = min(cfg.v_min_mps, float(np.min(ahead)), self.speed_limit_at(self._s_m))
+                if float(move.v_mps.max()) <= cap + 1e-9:
+                    # the end is nearer than a launch to v_min and a stop from it: the last metres in one move
+                    self._stop, self._stop_start_ns, self._stop_ref = move, stamp, (v_meas, a0)
+                    report.events.append((OK, f"end of path in {remaining:.2f} m: moving there from "
+                                              f"{v_meas:.2f} m/s and stopping, {move.t_s[-1]:.1f} s"))
+                    return self._follow_stop(stamp, report), None
             # below v_min the space-domain model cannot plan: a jerk-limited launch to v_min
             v1, a1 = ramp_state(v_meas, a0, cfg.v_min_mps, big_t, accel_mps2=LAUNCH_ACCEL_SHARE * cfg.a_max_mps2,
                                 decel_mps2=cfg.safe_decel_mps2, j_max_mps3=cfg.j_max_mps3)
