@@ -42,7 +42,7 @@ def _p(default: Any, description: str, *, lo: float | None = None, hi: float | N
         "free_text": free_text})
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class PlannerConfig:
     """
     All parameters of the planner, node and offline tools (SI units, unit in each name).
@@ -164,7 +164,10 @@ class PlannerConfig:
             raise ConfigError("; ".join(problems))
 
     def replace(self, **changes: Any) -> "PlannerConfig":
-        """Return a copy with ``changes`` applied (checked like the constructor)."""
+        """Return a copy with ``changes`` applied (checked like the constructor; an unknown name is a ConfigError)."""
+        unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(self)})
+        if unknown:
+            raise ConfigError(f"unknown parameter(s) {', '.join(unknown)}")
         return dataclasses.replace(self, **changes)
 
 
@@ -256,7 +259,10 @@ def read_parameter_file(path: str | os.PathLike) -> dict[str, Any]:
     for node, section in doc.items():
         if not isinstance(section, dict) or "ros__parameters" not in section:
             raise ConfigError(f"{path}: section {node!r} has no 'ros__parameters'")
-        params.update(section["ros__parameters"] or {})
+        values = section["ros__parameters"] or {}
+        if not isinstance(values, dict) or not all(isinstance(k, str) for k in values):
+            raise ConfigError(f"{path}: the 'ros__parameters' of {node!r} must map parameter names to values")
+        params.update(values)
     return params
 
 

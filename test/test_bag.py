@@ -100,7 +100,7 @@ def test_make_bag_contents(made, road):
     assert len(odom) == drive.t_s.size
     assert np.allclose(odom.t_s, drive.t_s, atol=1e-9)
     assert np.array_equal(odom.t_ns, odom.stamp_ns)
-    assert np.allclose(odom.v_mps, drive.v_mps) and np.allclose(odom.yaw_rate_rps, drive.v_mps * drive.curvature_1pm)
+    assert np.allclose(odom.v_mps, drive.v_mps) and np.allclose(odom.yaw_rate_radps, drive.v_mps * drive.curvature_1pm)
     assert np.allclose(odom.x_m, drive.x_m) and np.allclose(odom.y_m, drive.y_m)
     assert np.allclose(np.cos(odom.yaw_rad - drive.heading_rad), 1.0)
     assert odom.frame_id == "map" and odom.child_frame_id == "base_link"

@@ -538,7 +538,7 @@ def test_bad_speed_limit(tmp_path):
     assert road.speed_limit(50.0) == np.inf and road.speed_limit(150.0) == 20.0
     with pytest.raises(RoadError, match="speed limit"):
         Road.from_points([0.0, 1.0], [0.0, 0.0], speed_limit_mps=[10.0, -1.0])
-    with pytest.raises(RoadError, match="3 speed limits for 2"):
+    with pytest.raises(RoadError, match="shape \\(3,\\) for 2 waypoints"):
         Road.from_points([0.0, 1.0], [0.0, 0.0], speed_limit_mps=[10.0, 1.0, 2.0])
 
 

@@ -416,3 +416,15 @@ def test_a_new_path_s_limits_bound_the_watchdog_stop_before_any_odometry_on_it(s
     last = d.results[-1].stamp_ns
     stops = [session.watchdog(last + int((0.6 + 0.1 * k) * NS)) for k in range(5)]
     assert all(r.mode == "stale" and r.command.v_mps <= 5.0 + 1e-9 for r in stops)
+
+
+@pytest.mark.parametrize("length_m", [3.0, 5.0])
+def test_a_plan_on_a_road_of_a_few_metres_ends_at_its_end_within_the_jerk_limit(length_m):
+    """Still accelerating where the cubic stop cannot keep the limits: the quartic does (it used to restart
+    from a = 0, a jerk of 9.8 m/s^3 that the plan did not report)."""
+    from ms_speed_planner.core.simulation import plan_route
+
+    plan = plan_route(straight(length_m), CFG.replace(horizon_steps=20))
+    a, t = np.asarray(plan.a_t_mps2), np.asarray(plan.t_s)
+    assert float(plan.s_m[-1]) == pytest.approx(length_m, abs=1e-6)
+    assert np.abs(np.diff(a) / np.diff(t)).max() <= CFG.j_max_mps3 * (1 + 1e-6)

@@ -168,7 +168,7 @@ def _small_replay_bag(path, *, plans: int = 6):
             i0 = 8 * k
             w.write_msg(iface.DEFAULT_ODOM_TOPIC, t, odometry_message(
                 stamp_ns=t, frame_id="map", child_frame_id="base_link", x_m=float(x[i0]), y_m=float(y[i0]),
-                yaw_rad=float(yaw[i0]), v_mps=10.0, yaw_rate_rps=0.0))
+                yaw_rad=float(yaw[i0]), v_mps=10.0, yaw_rate_radps=0.0))
             n = 21
             idx = np.arange(i0, i0 + n)
             idx = idx[idx < s.size]

@@ -74,7 +74,7 @@ class DriveProfile:
     curvature_1pm: np.ndarray
 
     @property
-    def yaw_rate_rps(self) -> np.ndarray:
+    def yaw_rate_radps(self) -> np.ndarray:
         """Yaw rate v * curvature [rad/s]."""
         return self.v_mps * self.curvature_1pm
 

@@ -171,11 +171,17 @@ def evaluate_profile(t_s, a_t_mps2, a_n_mps2, *, sickness: SicknessParams | None
     params = SicknessParams() if sickness is None else sickness
     series = simulate(t, a_t, a_n, params=params)
     msi_iso = iso2631.msi_iso_pct(t, a_t, a_n, realisation=iso_filter)
+
+    def frozen(x: np.ndarray) -> np.ndarray:   # the result's own read-only copy, not the caller's array
+        out = np.array(x, dtype=float)
+        out.setflags(write=False)
+        return out
+
     return ProfileEvaluation(
-        t_s=t,
-        h=series.h,
-        msi_pct=series.msi_pct,
-        msi_iso_pct=msi_iso,
+        t_s=frozen(t),
+        h=frozen(series.h),
+        msi_pct=frozen(series.msi_pct),
+        msi_iso_pct=frozen(msi_iso),
         duration_s=float(t[-1] - t[0]),
         msi_max_pct=float(series.msi_pct.max()),
         msi_final_pct=float(series.msi_pct[-1]),

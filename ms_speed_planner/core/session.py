@@ -248,7 +248,25 @@ def final_stop_due(road: Road, s_m: float, v_mps: float, a_mps2: float, *, v_nex
         return False
     if final_stop_ok(road, v_mps, a_mps2, remaining, config):
         return a_next_mps2 <= 0.1 and not final_stop_ok(road, v_next_mps, a_next_mps2, remaining - step_m, config)
+    # the cubic does not keep the limits from here (a plan still accelerating on a short path): the quickest
+    # quartic (what the stop then is) at the last state from which it reaches the end within the limits
+    if move_to_stop_ok(road, v_mps, a_mps2, remaining, config):
+        return remaining < d_stop or not move_to_stop_ok(road, v_next_mps, a_next_mps2, remaining - step_m, config)
     return remaining < d_stop
+
+
+def move_to_stop_ok(road: Road, v_mps: float, a_mps2: float, distance_m: float, config: PlannerConfig) -> bool:
+    """
+    Return whether the :func:`~ms_speed_planner.core.vehicle.move_to_stop` over the last ``distance_m`` keeps limits.
+
+    As :func:`final_stop_ok`: the tangential limits, and sqrt(a_t^2 + (v^2 rho)^2) <= a_max where the road curves.
+    """
+    move = move_to_stop(v_mps, a_mps2, distance_m, a_max_mps2=config.a_max_mps2, j_max_mps3=config.j_max_mps3,
+                        dt_s=0.05) if distance_m > 0.0 else None
+    if move is None:
+        return False
+    rho = road.curvature(np.clip(road.length_m - distance_m + move.s_m, 0.0, road.length_m))
+    return bool(np.max(np.hypot(move.a_mps2, move.v_mps**2 * rho)) <= config.a_max_mps2 * (1 + 1e-9))
 
 
 def plan_state_at(plan: OcpSolution, t_s: float) -> tuple[float, float, float]:
@@ -634,16 +652,17 @@ class PlannerSession:
         if remaining <= 0.5 * cfg.v_min_mps * big_t:
             return self._begin_stop(stamp, v_meas, a0, max(remaining, 0.0), report), None
         if v_meas < cfg.v_min_mps:
-            # from rest the quickest move of d metres peaks at 1.875 d^(2/3) (j_max/60)^(1/3): beyond three
-            # times the d that peaks at v_min, no move below v_min is the quickest (and none is searched)
+            # from rest the quickest move of d metres peaks at 1.875 d^(2/3) (j_max/60)^(1/3); within three
+            # times the d that peaks at v_min, one move to the end (in time: the NMPC needs v >= v_min) is
+            # shorter than a launch to v_min, the NMPC and a stop from it
             near = 3.0 * (cfg.v_min_mps / 1.875) ** 1.5 * math.sqrt(60.0 / cfg.j_max_mps3)
             move = move_to_stop(v_meas, a0, remaining, a_max_mps2=LAUNCH_ACCEL_SHARE * cfg.a_max_mps2,
                                 j_max_mps3=cfg.j_max_mps3, dt_s=min(0.05, big_t)) if remaining <= near else None
             if move is not None:
                 ahead = road.speed_limit(np.linspace(self._s_m, road.length_m, 21))
-                cap = min(cfg.v_min_mps, float(np.min(ahead)), self.speed_limit_at(self._s_m))
+                cap = min(float(np.min(ahead)), self.speed_limit_at(self._s_m))
                 if float(move.v_mps.max()) <= cap + 1e-9:
-                    # the end is nearer than a launch to v_min and a stop from it: the last metres in one move
+                    # the last metres in one move
                     self._stop, self._stop_start_ns, self._stop_ref = move, stamp, (v_meas, a0)
                     report.events.append((OK, f"end of path in {remaining:.2f} m: moving there from "
                                               f"{v_meas:.2f} m/s and stopping, {move.t_s[-1]:.1f} s"))
@@ -701,14 +720,28 @@ class PlannerSession:
     def _begin_stop(self, stamp: int, v: float, a: float, distance: float, report: _Report) -> Command:
         """Start the comfortable final stop from (v, a) over ``distance`` and command its first step."""
         cfg = self._config
-        if not final_stop_feasible(v, a, distance, a_max_mps2=cfg.a_max_mps2, j_max_mps3=cfg.j_max_mps3):
-            # too close to the end for a stop within the limits (a new, short path): keep the limits and
-            # stop a little beyond the end rather than brake harder than a_max / j_max
-            a = 0.0
-            distance = max(distance, final_stop_distance_m(v, a_max_mps2=cfg.a_max_mps2, j_max_mps3=cfg.j_max_mps3))
-            report.events.append((WARN, f"end of path too close for a comfortable stop: stopping over "
-                                        f"{distance:.2f} m"))
-        self._stop = final_stop(max(v, 1e-3), a, max(distance, 1e-3), dt_s=min(0.05, self.tick_period_s))
+        dt = min(0.05, self.tick_period_s)
+        if final_stop_feasible(v, a, distance, a_max_mps2=cfg.a_max_mps2, j_max_mps3=cfg.j_max_mps3):
+            self._stop = final_stop(max(v, 1e-3), a, max(distance, 1e-3), dt_s=dt)
+        else:
+            # the cubic does not keep the limits from here (a short path, or a plan still accelerating):
+            # the quickest quartic from the same (v, a) that does, over the distance or, if the end is too
+            # close for any, a little beyond it rather than brake harder than a_max / j_max
+            need = max(distance, 1e-3)
+            move = None
+            while move is None and need < distance + 10.0 * final_stop_distance_m(
+                    max(v, cfg.v_min_mps), a_max_mps2=cfg.a_max_mps2, j_max_mps3=cfg.j_max_mps3) + 1.0:
+                move = move_to_stop(v, a, need, a_max_mps2=cfg.a_max_mps2, j_max_mps3=cfg.j_max_mps3, dt_s=dt)
+                if move is None:
+                    need = need * 1.1 + 0.01
+            if move is None:   # not reached for a finite state within the limits; the old rule as a last resort
+                a, need = 0.0, max(distance, final_stop_distance_m(v, a_max_mps2=cfg.a_max_mps2,
+                                                                  j_max_mps3=cfg.j_max_mps3))
+                move = final_stop(max(v, 1e-3), a, need, dt_s=dt)
+            if need > distance + 1e-6:
+                report.events.append((WARN, f"end of path too close for a comfortable stop: stopping over "
+                                            f"{need:.2f} m, {need - distance:.2f} m beyond it"))
+            self._stop, distance = move, need
         self._stop_start_ns = stamp
         self._stop_ref = (v, a)
         report.events.append((OK, f"end of path in {self.road.length_m - self._s_m:.2f} m: final stop from "

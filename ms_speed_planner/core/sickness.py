@@ -295,6 +295,8 @@ def simulate(t_s, a_long_mps2, a_lat_mps2, *, params: SicknessParams = SicknessP
     x0 = np.zeros(n_state) if initial_state is None else np.asarray(initial_state, dtype=float)
     if x0.shape != (n_state,):
         raise ProfileError(f"initial_state must have {n_state} entries, got shape {x0.shape}")
+    if not np.all(np.isfinite(x0)):
+        raise ProfileError(f"initial_state has non-finite values: {x0.tolist()}")
     uniform = bool(np.ptp(dt) <= 1e-9 * dt.mean())
 
     filt_a, filt_b = band_pass_matrices(params.tau_s, params.stiffness_1ps)
@@ -432,6 +434,15 @@ class PassengerEstimator:
         a_long_mps2 : sequence of float, optional
             Measured longitudinal acceleration [m/s^2]; default: backward differences of the speed.
         """
+        columns = {"t_s": t_s, "v_mps": v_mps, "a_lat_mps2": a_lat_mps2}
+        if a_long_mps2 is not None:
+            columns["a_long_mps2"] = a_long_mps2
+        sizes = {name: len(values) for name, values in columns.items()}
+        if len(set(sizes.values())) > 1:
+            raise ProfileError(f"passenger estimator: the samples differ in length ({sizes})")
+        for name, values in columns.items():   # checked before anything is stored: a bad call changes nothing
+            if not all(math.isfinite(float(x)) for x in values):
+                raise ProfileError(f"passenger estimator: {name} has non-finite values")
         times, a_long, a_lat = [], [], []
         if self.t_s is not None:
             times, a_long, a_lat = [self.t_s], [self.a_long_mps2], [self.a_lat_mps2]

@@ -29,7 +29,7 @@ from ms_speed_planner.core.planner import sickness_params
 from ms_speed_planner.core.session import NS, Command, Odometry, PlannerSession, TickResult
 from ms_speed_planner.core.tracking import TrackingVehicle
 from ms_speed_planner.core.vehicle import final_stop_distance_m
-from ms_speed_planner.errors import InputError
+from ms_speed_planner.errors import InputError, SolverError
 
 if TYPE_CHECKING:
     from ms_speed_planner.core.road import Road
@@ -143,9 +143,19 @@ def plan_route(road: Road, config: PlannerConfig, *,
     Raises
     ------
     InputError
-        The road is shorter than one step at v_min.
+        The road is shorter than one step at v_min plus the final stop, a
+        speed limit on it is below v_min (the space-domain model cannot
+        plan below v_min), or ``max_ticks`` < 1.
+    SolverError
+        The trip did not reach the final stop within ``max_ticks``.
     """
     length = road.length_m
+    if max_ticks is not None and not (isinstance(max_ticks, int) and max_ticks >= 1):
+        raise InputError(f"max_ticks {max_ticks!r} must be an integer >= 1")
+    lowest = float(np.min(road.speed_limit(road.waypoint_s_m)))
+    if lowest < config.v_min_mps:
+        raise InputError(f"road {road.source}: a speed limit of {lowest:g} m/s is below v_min_mps "
+                         f"{config.v_min_mps:g} m/s; lower v_min_mps or raise the limit")
     d_stop = final_stop_distance_m(config.v_min_mps, a_max_mps2=config.a_max_mps2,
                                    j_max_mps3=config.j_max_mps3)
     if length < config.v_min_mps * config.step_time_s + d_stop:
@@ -172,9 +182,12 @@ def plan_route(road: Road, config: PlannerConfig, *,
         odom = Odometry(stamp_ns=START_STAMP_NS + int(round(t * NS)), x_m=x, y_m=y, v_mps=v, yaw_rad=heading,
                         yaw_rate_radps=yaw_rate, a_long_mps2=a, a_lat_mps2=a_n)
         result = session.step(odom)
-        if result.mode in ("stopping", "stopped") or k == limit:
+        if result.mode in ("stopping", "stopped"):
             stop = session.final_stop
             break
+        if k == limit:
+            raise SolverError(f"plan of {road.source}: no final stop within {limit} ticks (at s = {s:.1f} m of "
+                              f"{length:.1f} m, {v:.2f} m/s)")
         if result.command is None:
             raise InputError(f"plan of {road.source}: the session gave no command at s = {s:.1f} m "
                              f"({result.mode}: {result.message})")

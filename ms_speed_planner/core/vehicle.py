@@ -15,6 +15,8 @@ import math
 
 import numpy as np
 
+from ms_speed_planner.errors import InputError
+
 
 def lateral_acceleration(v_mps, curvature_1pm):
     """Return a_n = v^2 rho [m/s^2] (signed like the curvature)."""
@@ -116,6 +118,7 @@ def final_stop(v0_mps: float, a0_mps2: float, distance_m: float, *, dt_s: float 
     See :func:`final_stop_duration_s`; check the limits with
     :func:`final_stop_feasible` first.
     """
+    _check_dt(dt_s)
     big_t = final_stop_duration_s(v0_mps, a0_mps2, distance_m)
     if not np.isfinite(big_t):
         z = np.zeros(1)
@@ -164,6 +167,7 @@ def move_to_stop(v0_mps: float, a0_mps2: float, distance_m: float, *, a_max_mps2
     <= 0).  This is the move of the last metres below v_min, where the
     space-domain NMPC cannot plan.
     """
+    _check_dt(dt_s)
     v0, a0, d = max(float(v0_mps), 0.0), float(a0_mps2), float(distance_m)
     if not (d > 0.0 and math.isfinite(d) and math.isfinite(v0) and math.isfinite(a0)):
         return None
@@ -259,18 +263,30 @@ def deceleration_profile(v0_mps: float, a0_mps2: float, s_nodes_m: np.ndarray, *
         j_hist.extend(np.full(t.size, jerk))
         s, v, a = s_hist[-1], v_hist[-1], a_hist[-1]
     s_end = float(np.max(s_nodes_m)) if np.size(s_nodes_m) else 0.0
-    if s_end > s:   # then v_min held
+    if s_end > s:   # then v_min held: from just after the release on, a = j = 0 (not interpolated into it)
         v_hold = max(v_min_mps, v) if phases else v
-        s_hist.append(s_end)
-        v_hist.append(v_hold)
-        a_hist.append(0.0)
-        j_hist.append(0.0)
+        start = min(s + 1e-9 * max(1.0, s), s_end)
+        for x in ((start, s_end) if start < s_end else (s_end,)):
+            s_hist.append(x)
+            v_hist.append(v_hold)
+            a_hist.append(0.0)
+            j_hist.append(0.0)
     nodes = np.asarray(s_nodes_m, dtype=float)
     return (np.interp(nodes, s_hist, v_hist), np.interp(nodes, s_hist, a_hist),
             np.interp(nodes, s_hist, j_hist))
 
 
 RAMP_STEP_S = 0.005
+MAX_RAMP_S = 60.0
+"""Longest ``dt_s`` of :func:`ramp_state` (its steps are :data:`RAMP_STEP_S`): a tick is a fraction of a second [s]."""
+
+
+def _check_dt(dt_s: float, *, upper_s: float = math.inf) -> float:
+    dt = float(dt_s)
+    if not (dt > 0.0 and dt <= upper_s and math.isfinite(dt)):
+        raise InputError(f"dt_s {dt_s!r} must be > 0 and finite" + (f" and <= {upper_s:g} s"
+                                                                     if math.isfinite(upper_s) else ""))
+    return dt
 """Integration step of :func:`ramp_state` [s]."""
 
 
@@ -288,7 +304,7 @@ def ramp_state(v0_mps: float, a0_mps2: float, v_target_mps: float, dt_s: float, 
     goes below 0.
     """
     v, a = float(v0_mps), float(a0_mps2)
-    left = float(dt_s)
+    left = _check_dt(dt_s, upper_s=MAX_RAMP_S)
     big_j = float(j_max_mps3)
     while left > 1e-12:
         h = min(RAMP_STEP_S, left)

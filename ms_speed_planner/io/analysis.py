@@ -96,7 +96,7 @@ def driven_motion(odometry: OdometrySeries, *, sickness=None, iso_filter: str = 
         raise InputError(f"{source}: a drive needs at least 2 odometry messages, got {len(odometry)}")
     t = odometry.t_s
     finite = (np.isfinite(odometry.v_mps) & np.isfinite(odometry.x_m) & np.isfinite(odometry.y_m)
-              & np.isfinite(odometry.yaw_rate_rps))
+              & np.isfinite(odometry.yaw_rate_radps))
     # drop non-finite samples (a planner rejects them too) and repeated timestamps
     keep = finite & np.concatenate([[True], np.diff(t) > 0.0])
     if keep.sum() < 2:
@@ -104,7 +104,7 @@ def driven_motion(odometry: OdometrySeries, *, sickness=None, iso_filter: str = 
     t = t[keep]
     v = odometry.v_mps[keep]
     a_t = np.gradient(v, t) if t.size > 2 else np.diff(v, prepend=v[0]) / max(t[-1] - t[0], 1e-9)
-    a_n = v * odometry.yaw_rate_rps[keep]
+    a_n = v * odometry.yaw_rate_radps[keep]
     x, y = odometry.x_m[keep], odometry.y_m[keep]
     s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
     moving = np.flatnonzero(np.abs(v) > STOP_SPEED_MPS)

@@ -302,7 +302,7 @@ class OdometrySeries:
         Heading from the orientation quaternion [rad].
     v_mps : numpy.ndarray
         Forward speed, ``twist.twist.linear.x`` [m/s].
-    yaw_rate_rps : numpy.ndarray
+    yaw_rate_radps : numpy.ndarray
         ``twist.twist.angular.z`` [rad/s]; the lateral acceleration is v * yaw_rate.
     frame_id, child_frame_id : str
         Frames of the first message.
@@ -314,7 +314,7 @@ class OdometrySeries:
     y_m: np.ndarray
     yaw_rad: np.ndarray
     v_mps: np.ndarray
-    yaw_rate_rps: np.ndarray
+    yaw_rate_radps: np.ndarray
     frame_id: str = "map"
     child_frame_id: str = "base_link"
 
@@ -340,14 +340,14 @@ class OdometrySeries:
         ints = np.array([(r[0], r[1]) for r in rows], dtype=np.int64).reshape(-1, 2)
         f, c = frames or ("map", "base_link")
         return cls(t_ns=ints[:, 0], stamp_ns=ints[:, 1], x_m=a[:, 2], y_m=a[:, 3], yaw_rad=a[:, 4],
-                   v_mps=a[:, 5], yaw_rate_rps=a[:, 6], frame_id=f, child_frame_id=c)
+                   v_mps=a[:, 5], yaw_rate_radps=a[:, 6], frame_id=f, child_frame_id=c)
 
     def message(self, k: int) -> Any:
         """Return entry ``k`` as a rosbags nav_msgs/Odometry."""
         return odometry_message(stamp_ns=int(self.stamp_ns[k]), frame_id=self.frame_id,
                                 child_frame_id=self.child_frame_id, x_m=float(self.x_m[k]),
                                 y_m=float(self.y_m[k]), yaw_rad=float(self.yaw_rad[k]),
-                                v_mps=float(self.v_mps[k]), yaw_rate_rps=float(self.yaw_rate_rps[k]))
+                                v_mps=float(self.v_mps[k]), yaw_rate_radps=float(self.yaw_rate_radps[k]))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -381,7 +381,7 @@ class PathSample:
 
 
 def odometry_message(*, stamp_ns: int, frame_id: str, child_frame_id: str, x_m: float, y_m: float,
-                     yaw_rad: float, v_mps: float, yaw_rate_rps: float) -> Any:
+                     yaw_rad: float, v_mps: float, yaw_rate_radps: float) -> Any:
     """
     Return a planar nav_msgs/Odometry (rosbags object): pose with heading, forward speed and yaw rate.
 
@@ -399,7 +399,7 @@ def odometry_message(*, stamp_ns: int, frame_id: str, child_frame_id: str, x_m: 
         twist=T["geometry_msgs/msg/TwistWithCovariance"](
             twist=T["geometry_msgs/msg/Twist"](
                 linear=T["geometry_msgs/msg/Vector3"](x=float(v_mps), y=0.0, z=0.0),
-                angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=float(yaw_rate_rps))),
+                angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=float(yaw_rate_radps))),
             covariance=zero))
 
 

@@ -19,6 +19,7 @@ import numpy as np
 from ms_speed_planner.config import PlannerConfig
 from ms_speed_planner.core.simulation import PlanResult
 from ms_speed_planner.io.atomic import atomic_directory
+from ms_speed_planner.errors import ProfileError
 
 PROFILE_COLUMNS = ("t_s", "s_m", "x_m", "y_m", "v_mps", "a_t_mps2", "a_n_mps2", "j_mps3", "curvature_1pm",
                    "h", "msi_pct", "msi_iso_pct")
@@ -79,6 +80,24 @@ def write_plan(result: PlanResult, out_dir: str | os.PathLike, *, config: Planne
 
 
 def read_profile(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """Read a ``profile.csv`` back into ``{column: array}``."""
-    data = np.genfromtxt(path, delimiter=",", names=True)
-    return {name: np.asarray(data[name]) for name in data.dtype.names}
+    """
+    Read a ``profile.csv`` back into ``{column: 1-D array}``.
+
+    Raises
+    ------
+    ProfileError
+        No such file, or not a CSV with a header and at least one row of numbers.
+    """
+    import warnings
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")   # an empty file warns before it fails
+            data = np.genfromtxt(path, delimiter=",", names=True, ndmin=1)
+    except OSError as exc:
+        raise ProfileError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    except (ValueError, IndexError) as exc:
+        raise ProfileError(f"{path}: not a profile CSV ({exc})") from None
+    if data.dtype.names is None or data.size == 0:
+        raise ProfileError(f"{path}: not a profile CSV (a header and at least one row are needed)")
+    return {name: np.atleast_1d(np.asarray(data[name], dtype=float)) for name in data.dtype.names}

@@ -190,7 +190,7 @@ def _write(road, staged: StagedOutput, *, drive_options: Mapping[str, float], pa
     path = PathSample(t_ns=t0, frame_id=frame_id, x_m=samples.x_m, y_m=samples.y_m, yaw_rad=samples.heading_rad)
     t_ns = t0 + np.round(drive.t_s * NS).astype(np.int64)
     odom = _ReportedOdometry(t_ns=t_ns, stamp_ns=t_ns.copy(), x_m=drive.x_m, y_m=drive.y_m,
-                             yaw_rad=drive.heading_rad, v_mps=drive.v_mps, yaw_rate_rps=drive.yaw_rate_rps,
+                             yaw_rad=drive.heading_rad, v_mps=drive.v_mps, yaw_rate_radps=drive.yaw_rate_radps,
                              frame_id=frame_id, child_frame_id=child_frame_id, report=progress)
     # written whole into the staging directory (write_drive_bag stages it once more, inside), then committed
     try:

@@ -24,6 +24,10 @@ from ms_speed_planner.errors import RoadError
 __all__ = ["Road", "RoadSamples"]
 
 _DEFAULT_WINDOW_M = 100.0     # default search half-window of Road.project around a guess
+MAX_SAMPLES = 50_000_000
+"""Most samples :meth:`Road.resample` makes (1 cm over 500 km): beyond, a spacing is a mistake."""
+MIN_SLICE_M = 0.01
+"""Shortest :meth:`Road.slice` [m]: the road tables need two distinct arc lengths."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -203,6 +207,9 @@ class Road:
             Arc length, position, heading, curvature and speed limit at each sample.
         """
         ds = positive(ds_m, "ds_m", self.source)
+        if self.length_m / ds > MAX_SAMPLES:
+            raise RoadError(f"{self.source}: ds_m {ds_m!r} gives {self.length_m / ds:.3g} samples over "
+                            f"{self.length_m:.1f} m (at most {MAX_SAMPLES:,})")
         count = int(math.floor(self.length_m / ds + 1e-9))
         s = ds * np.arange(count + 1, dtype=float)
         if self.length_m - s[-1] > 1e-9 * max(1.0, self.length_m):
@@ -288,9 +295,12 @@ class Road:
         RoadError
             Arrays of different lengths, an empty or reversed interval, a limit that is not > 0.
         """
-        a = np.atleast_1d(np.asarray(s_start_m, dtype=float))
-        b = np.atleast_1d(np.asarray(s_end_m, dtype=float))
-        lim = np.atleast_1d(np.asarray(speed_limit_mps, dtype=float))
+        try:
+            a = np.atleast_1d(np.asarray(s_start_m, dtype=float))
+            b = np.atleast_1d(np.asarray(s_end_m, dtype=float))
+            lim = np.atleast_1d(np.asarray(speed_limit_mps, dtype=float))
+        except (TypeError, ValueError):
+            raise RoadError(f"{self.source}: speed-limit intervals must be numbers") from None
         if not a.shape == b.shape == lim.shape or a.ndim != 1:
             raise RoadError(f"{self.source}: speed-limit intervals need arrays of one length, got "
                             f"{a.shape}, {b.shape}, {lim.shape}")
@@ -317,9 +327,9 @@ class Road:
         a = finite(s_start_m, "s_start_m", self.source)
         b = finite(s_end_m, "s_end_m", self.source)
         tol = 1e-6 * max(1.0, self.length_m)
-        if a < -tol or b > self.length_m + tol or b - a <= 0.0:
+        if a < -tol or b > self.length_m + tol or b - a < MIN_SLICE_M:
             raise RoadError(f"{self.source}: cannot slice [{a:g}, {b:g}] m out of a road of "
-                            f"{self.length_m:.3f} m (need 0 <= start < end <= length)")
+                            f"{self.length_m:.3f} m (need 0 <= start, start + {MIN_SLICE_M:g} m <= end <= length)")
         a, b = max(a, 0.0), min(b, self.length_m)
         inner = (self._s > a) & (self._s < b)
         s = np.concatenate([[a], self._s[inner], [b]])
@@ -328,7 +338,8 @@ class Road:
         keep = (self._limit_s > a) & (self._limit_s < b)
         limit_s = np.concatenate([[0.0], self._limit_s[keep] - a])
         limit = np.concatenate([[float(self.speed_limit(a))], self._limit_mps[keep]])
-        waypoints = self._waypoint_s[(self._waypoint_s >= a) & (self._waypoint_s <= b)] - a
+        inside = self._waypoint_s[(self._waypoint_s > a) & (self._waypoint_s < b)] - a
+        waypoints = np.concatenate([[0.0], inside, [b - a]])   # first 0, last the length, as documented
         return Road(f"{self.source}[{a:.1f}:{b:.1f} m]", s - a, x, y, heading, self.curvature(s),
                     limit_s, limit, waypoints)
 

@@ -61,7 +61,7 @@ def _speed_limits(values: Any, n: int, source: str, label: Callable[[int], str])
     if limits.ndim == 0:
         limits = np.full(n, float(limits))
     if limits.shape != (n,):
-        raise RoadError(f"{source}: {limits.size} speed limits for {n} waypoints")
+        raise RoadError(f"{source}: speed limits of shape {limits.shape} for {n} waypoints (need one per waypoint)")
     bad = np.flatnonzero(np.isnan(limits) | (limits <= 0.0))
     if len(bad):
         i = int(bad[0])
