@@ -182,7 +182,7 @@ def test_bad_inputs_fail_cleanly_and_nan_odometry_is_reported(ros_env, tmp_path,
     fails(["--bag", str(bag), "--out", str(tmp_path / "o1"), "--odom-topic", "/nope"],
           "no topic /nope (the bag has: /path (nav_msgs/msg/Path), /odom (nav_msgs/msg/Odometry))")
     fails(["--bag", str(bag), "--out", str(tmp_path / "o2"), "--odom-topic", "/path"],
-          "topic /path has messages of type nav_msgs/msg/Path, expected nav_msgs/msg/Odometry")
+          "--path-topic and --odom-topic are both /path")
     fails(["--bag", str(tmp_path / "missing"), "--out", str(tmp_path / "o3")], "no such bag")
     cut = tmp_path / "cut.mcap"
     data = (bag / "drive.mcap").read_bytes()
@@ -211,6 +211,35 @@ def test_bad_inputs_fail_cleanly_and_nan_odometry_is_reported(ros_env, tmp_path,
     assert len(bad) == 1 and bad[0].startswith("/odom at 1.500 s") and "twist.linear.x" in bad[0]
     assert any("NaN" in r for r in result.summary["replay"]["rejected_inputs"])
     assert _no_staging(tmp_path)
+
+
+def test_a_replay_that_cannot_be_evaluated_is_kept_and_a_bag_from_time_0_is_refused(ros_env, tmp_path, capsys):
+    bag = _make(tmp_path / "drive")
+    odom, path = B.read_odometry(bag), B.read_paths(bag)[0]
+
+    def write(out: Path, count: int, shift_ns: int = 0) -> Path:
+        with B.BagWriter(out) as w:
+            w.add_topic("/path", iface.PATH)
+            w.add_topic("/odom", iface.ODOMETRY)
+            w.write_msg("/path", path.t_ns - shift_ns, M.path_message(stamp_ns=path.t_ns, frame_id="map",
+                                                                    x_m=path.x_m, y_m=path.y_m, yaw_rad=path.yaw_rad))
+            for k in range(count):
+                w.write_msg("/odom", int(odom.t_ns[k]) - shift_ns, odom.message(k))
+        return out
+
+    short = write(tmp_path / "short", 3)                 # two odometry messages after the Path: nothing to show
+    assert main(["replay", "--bag", str(short), "--out", str(tmp_path / "short_out"), "--replay-speed", "0",
+                 "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "short_out: the replay ran but cannot be evaluated" in err and ".partial" not in err, err
+    summary = json.loads((tmp_path / "short_out" / "summary.json").read_text())
+    assert summary["complete"] and "analysis_error" in summary
+    zero = write(tmp_path / "zero", len(odom), shift_ns=min(path.t_ns, int(odom.t_ns[0])))
+    with pytest.raises(BagError, match="after time 0"):
+        replay(bag=zero, out=tmp_path / "zero_out")
+    with pytest.raises(BagError, match="is the input"):
+        replay(bag=bag, out=bag, force=True)
+    assert len(B.read_odometry(bag)) == len(odom) and _no_staging(tmp_path)
 
 
 def test_a_dead_node_is_named_and_the_bag_is_kept_incomplete(ros_env, tmp_path):

@@ -154,7 +154,7 @@ def _add_replay_arguments(p) -> None:
     p.add_argument("--tracking-time-constant-s", type=_nonnegative_finite, default=0.0, metavar="TAU",
                    help="closed loop: first-order lag of the simulated vehicle (default: 0, ideal tracking)")
     p.add_argument("--max-duration-s", type=_positive_seconds, default=None,
-                   help="closed loop: give up after this much simulated time (default: 3 x the recording)")
+                   help="closed loop: give up after this much simulated time (default: 3 x the recording, at least the recording + 300 s)")
     _add_progress_arguments(p)
 
 
@@ -189,7 +189,8 @@ def _print_replay(result) -> None:
         from ms_speed_planner.io.analysis import STOP_SPEED_MPS
 
         past = e["final_past_end_m"]
-        where = f"{abs(past):.2f} m {'beyond' if past > 0 else 'short of'} the end of the road"
+        where = ("at the end of the road" if abs(past) < 0.005 else
+                 f"{abs(past):.2f} m {'beyond' if past > 0 else 'short of'} the end of the road")
         moving = e["final_speed_mps"] > STOP_SPEED_MPS
         print(f"end: the vehicle {'was still moving' if moving else 'stopped'} {where}"
               + (f", at {e['final_speed_mps']:.2f} m/s" if moving else ""))
@@ -243,6 +244,10 @@ def _run_replay(args: argparse.Namespace, *, bag: Path, out: Path, closed_loop: 
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
     _print_replay(result)
+    problem = result.summary.get("analysis_error")
+    if problem:   # the output is kept whole; the input could not show anything
+        print(f"{PROG}: error: {result.out}: {problem}", file=sys.stderr)
+        return 2
     if verdict:
         print(demo_verdict(result.summary))
     return 0

@@ -45,6 +45,7 @@ from ms_speed_planner.errors import BagError, MsSpeedPlannerError, ReplayError
 from ms_speed_planner.io import analysis
 from ms_speed_planner.io.atomic import StagedOutput, check_output
 from ms_speed_planner.io.bag import BagWriter
+from ms_speed_planner.io.messages import NS
 from ms_speed_planner.ros.replay.harness import Harness
 from ms_speed_planner.ros.replay.inputs import load_inputs
 from ms_speed_planner.ros.replay.link import STOP_REQUESTED, Link
@@ -163,9 +164,15 @@ def replay(*, bag: str | os.PathLike, out: str | os.PathLike, closed_loop: bool 
     cfg_path = Path(config_path) if config_path is not None else default_config_path()
     node_overrides = {**user_overrides, **REPLAY_OVERRIDES}
     config = load_config(cfg_path, node_overrides)
-    check_output(out_path, overwrite=force, error=BagError)
+    check_output(out_path, overwrite=force, error=BagError, inputs=[bag_path, cfg_path])
     inputs = load_inputs(bag_path, path_topic=path_topic, odom_topic=odom_topic,
                          speed_limit_topic=speed_limit_topic, road_limits_topic=road_limits_topic)
+    first_s = inputs.messages[0].t_ns / NS
+    need_s = config.diagnostics_period_s + 1.0 / config.rate_hz
+    if first_s < need_s:   # the node's timers start at time 0: it could not report before the first input
+        raise BagError(f"{bag_path}: its first message is at bag time {first_s:.3f} s; a replay needs it at "
+                       f"least {need_s:g} s after time 0 (a bag recorded on simulated time from 0: record "
+                       "with wall-clock receive times)")
     remaps = {iface.PATH_INPUT.name: path_topic, iface.ODOM_INPUT.name: odom_topic}
     if speed_limit_topic:
         remaps[iface.SPEED_LIMIT_INPUT.name] = speed_limit_topic
@@ -226,7 +233,8 @@ def replay(*, bag: str | os.PathLike, out: str | os.PathLike, closed_loop: bool 
                                   closed_loop=closed_loop, odom_topic=odom_topic,
                                   tracking_time_constant_s=tracking_time_constant_s, figures=figures,
                                   complete=complete, interrupted=interrupted,
-                                  error=str(failure) if failure else None, input_info=inputs.info)
+                                  error=str(failure) if failure else None, input_info=inputs.info,
+                                  final_dir=out_path)
         final = staged.commit()
     except BaseException:
         if link is not None:
@@ -281,7 +289,7 @@ def message_gaps(figures: Mapping[str, Any]) -> list[str]:
 
 def summarise(bag_dir: Path, *, bag_path: Path, config: PlannerConfig, overrides: Mapping[str, Any],
               closed_loop: bool, odom_topic: str, tracking_time_constant_s: float, figures: dict, complete: bool,
-              interrupted: bool, error: str | None, input_info: Any) -> tuple[dict, bool]:
+              interrupted: bool, error: str | None, input_info: Any, final_dir: Path) -> tuple[dict, bool]:
     """Evaluate the output bag, write summary.json and the plot; return (summary, plot written)."""
     summary: dict[str, Any] = {"input_bag": str(bag_path), "output_bag": str(bag_dir.name),
                                "mode": "closed_loop" if closed_loop else "open_loop", "complete": complete,
@@ -293,9 +301,10 @@ def summarise(bag_dir: Path, *, bag_path: Path, config: PlannerConfig, overrides
         result = analysis.analyse_replay(bag_dir, closed_loop=closed_loop, odom_topic=odom_topic,
                                          sickness=sickness_params(config), iso_filter=config.iso_filter)
     except MsSpeedPlannerError as exc:
-        if complete:
-            raise
-        summary["analysis_error"] = f"too little was replayed to evaluate: {exc}"
+        # the replay is kept whole; what it could not show is said (staged names are the output's)
+        text = str(exc).replace(str(bag_dir), str(final_dir))
+        summary["analysis_error"] = (f"too little was replayed to evaluate: {text}" if not complete else
+                                     f"the replay ran but cannot be evaluated: {text}")
         result = None
     if result is not None:
         summary.update(result.summary(tick_period_s=1.0 / config.rate_hz))

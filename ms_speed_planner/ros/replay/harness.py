@@ -22,7 +22,7 @@ import numpy as np
 from ms_speed_planner import interface as iface
 from ms_speed_planner.config import PlannerConfig
 from ms_speed_planner.core.simulation import ClosedLoop
-from ms_speed_planner.errors import ReplayError
+from ms_speed_planner.errors import MsSpeedPlannerError, ReplayError
 from ms_speed_planner.io.bag import BagWriter
 from ms_speed_planner.io.messages import NS, stamp_ns
 from ms_speed_planner.ros import convert
@@ -75,19 +75,27 @@ class Harness:
         """Start the node's clock before the first input, and wait until the node is active on it."""
         first = self.inputs.messages[0].t_ns
         self.sim_start_ns = first - self.period_ns
+        diag_ns = int(round(self.config.diagnostics_period_s * NS))
         deadline = time.monotonic() + timeout_s
-        t = self.sim_start_ns
-        # the clock is said again every 0.2 s (a first /clock can come before the node listens), one
-        # nanosecond later each time, so that the node's timers see it move
-        while not any(_diag_active(d, self.sim_start_ns) for d in self.link.diagnostics):
+        # The clock is said again every 0.2 s until the node reports active on it (a first /clock, or the
+        # diagnostics it triggers, can be lost while discovery completes). The node's diagnostics timer
+        # fires once the clock has moved by a whole period, so the pre-roll starts up to three periods
+        # early and moves on by one at each retry; the last retries move by 1 ns and keep the inputs ahead.
+        t = max(self.sim_start_ns - 3 * diag_ns, diag_ns)
+        watch_from = t
+        while not any(_diag_active(d, watch_from) for d in self.link.diagnostics):
+            if STOP_REQUESTED.is_set():
+                raise KeyboardInterrupt
             if time.monotonic() > deadline:
                 raise ReplayError(f"the node did not run on the replay's clock within {timeout_s:g} s (no active "
                                   f"status on /diagnostics):\n{self.link.node_process.log_tail()}")
             self.link.publish_clock(t)
-            t += 1
+            t = t + diag_ns if t + diag_ns <= self.sim_start_ns else min(t + 1, first - 1)
             end = time.monotonic() + 0.2
-            while time.monotonic() < end and not any(_diag_active(d, self.sim_start_ns)
+            while time.monotonic() < end and not any(_diag_active(d, watch_from)
                                                      for d in self.link.diagnostics):
+                if STOP_REQUESTED.is_set():
+                    raise KeyboardInterrupt
                 self.link.node_process.check()
                 self.link.executor.spin_once(timeout_sec=0.02)
 
@@ -111,18 +119,24 @@ class Harness:
             if STOP_REQUESTED.is_set():
                 raise KeyboardInterrupt
             t_input = msgs[i].t_ns if i < len(msgs) else None
-            t = min(x for x in (t_input, next_vehicle) if x is not None) if (t_input or next_vehicle) else None
+            pending = [x for x in (t_input, next_vehicle) if x is not None]
+            t = min(pending) if pending else None
             if t is None or t > t_end:
                 break
             self._pace(t)
             if t_input is not None and t_input <= t and (next_vehicle is None or t_input <= next_vehicle):
                 m = msgs[i]
                 i += 1
-                if m.kind == "path":
-                    road = road_from_points(convert_path_xy(m.msg), self.config,
-                                            source=f"Path at {m.t_ns} ns on {m.topic}")
-                    if self.loop is not None:
-                        self.loop.set_road(road)
+                if m.kind == "path" and self.closed_loop:
+                    # the vehicle's road; a Path that is none is the node's to reject (the old road stays)
+                    try:
+                        road = road_from_points(convert_path_xy(m.msg), self.config,
+                                                source=f"Path at {m.t_ns} ns on {m.topic}")
+                    except MsSpeedPlannerError:
+                        pass
+                    else:
+                        if self.loop is not None:
+                            self.loop.set_road(road)
                 if m.kind == "odometry" and self.closed_loop:
                     self.writer.write(iface.RECORDED_PREFIX + m.topic, m.t_ns, m.data)
                     if self.loop is None and road is not None:
@@ -168,8 +182,9 @@ class Harness:
     def _play(self, kind: str, t_ns: int, data: bytes, stamp_ns: int, *, topic: str) -> Any:
         """Clock to t, publish the input, record it, and wait for the node's status (and outputs) of it."""
         # the clock moves at most every half tick: the node's stamp checks and its watchdog allow far more
-        # than that, and each /clock message costs both sides
-        if kind != "odometry" or t_ns - self.link.clock_ns >= self.period_ns // 2:
+        # than that, and each /clock message costs both sides; an unstamped message takes the clock's time
+        # as its stamp, so for it the clock always moves
+        if kind != "odometry" or not stamp_ns or t_ns - self.link.clock_ns >= self.period_ns // 2:
             self.link.publish_clock(t_ns)
         seen = len(self.link.statuses)
         self.link.publish(kind, data)
@@ -179,7 +194,7 @@ class Harness:
         if kind == "odometry":
             self.odometry_sent += 1
         if not status.accepted:
-            self.rejected.append(f"{topic} at {(t_ns - self.sim_start_ns) / NS:.3f} s: {status.message}")
+            self.rejected.append(f"{topic} at {(t_ns - self.inputs.messages[0].t_ns) / NS:.3f} s: {status.message}")
         if status.ticked and self.first_command_ns is None:
             self.first_command_ns = t_ns
         return status

@@ -62,7 +62,7 @@ class Link:
         self.input_topics = dict(input_topics)
         self.answer_timeout_s = answer_timeout_s
         self.ctx = Context()
-        rclpy.init(context=self.ctx, signal_handler_options=SignalHandlerOptions.NO)
+        rclpy.init(args=[], context=self.ctx, signal_handler_options=SignalHandlerOptions.NO)  # not our argv
         self.node = Node("ms_speed_planner_replay", context=self.ctx, start_parameter_services=False,
                          enable_rosout=False)
         self.executor = SingleThreadedExecutor(context=self.ctx)
