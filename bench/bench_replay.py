@@ -47,7 +47,7 @@ def offline(bag: Path, overrides: dict | None = None) -> tuple[float, float]:
     s0, _ = road.project(float(odom.x_m[first]), float(odom.y_m[first]))
     t0 = time.perf_counter()
     res = simulate_closed_loop(road, cfg, start_s_m=s0, start_v_mps=abs(float(odom.v_mps[first])),
-                               start_stamp_ns=int(odom.stamp_ns[first]), frame_id=path.frame_id)
+                               start_stamp_ns=int(odom.t_ns[first]), frame_id=path.frame_id)
     wall = time.perf_counter() - t0
     sim = (res.steps[-1].odometry.stamp_ns - res.steps[0].odometry.stamp_ns) / 1e9
     return wall, sim

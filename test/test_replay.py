@@ -101,7 +101,7 @@ def _offline(bag: Path, overrides: dict | None = None):
     first = int(np.flatnonzero(odom.t_ns >= path.t_ns)[0])
     s0, _ = road.project(float(odom.x_m[first]), float(odom.y_m[first]))
     return simulate_closed_loop(road, cfg, start_s_m=s0, start_v_mps=abs(float(odom.v_mps[first])),
-                                start_stamp_ns=int(odom.stamp_ns[first]), frame_id=path.frame_id)
+                                start_stamp_ns=int(odom.t_ns[first]), frame_id=path.frame_id)
 
 
 def test_open_loop_round_trip_read_back_independently(ros_env, tmp_path):

@@ -143,6 +143,9 @@ class Harness:
                         next_vehicle = self._start_vehicle(road, m)
                     continue
                 self._play(m.kind, m.t_ns, m.data, m.stamp_ns, topic=m.topic)
+                if self.progress is not None and time.monotonic() - last_progress > 1.0:
+                    last_progress = time.monotonic()
+                    self.progress(min((t - odoms[0].t_ns) / NS, span_s), span_s)
                 continue
             # the simulated vehicle's odometry
             odom = self.loop.odometry()
@@ -174,8 +177,9 @@ class Harness:
     def _start_vehicle(self, road: Any, m: Any) -> int:
         p = m.msg.pose.pose.position
         s0, _ = road.project(p.x, p.y)
+        # the vehicle's odometry is stamped on the replay's clock (bag time), whatever the recording's stamps
         self.loop = ClosedLoop(road, self.config, start_s_m=s0, start_v_mps=abs(m.msg.twist.twist.linear.x),
-                               start_stamp_ns=m.stamp_ns or m.t_ns, odom_rate_hz=self.odom_rate_hz,
+                               start_stamp_ns=m.t_ns, odom_rate_hz=self.odom_rate_hz,
                                time_constant_s=self.tracking_time_constant_s, frame_id=m.msg.header.frame_id)
         return self.loop.stamp_ns
 
