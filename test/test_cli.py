@@ -333,9 +333,12 @@ def test_evaluate_refuses_a_non_finite_result(tmp_path, capsys, monkeypatch):
     _profile_csv(inp, np.sin(np.arange(100) * 0.1))
 
     def nan_evaluation(*args, **kwargs):
-        ev = evaluate_profile(*args, **kwargs)
-        ev.msi_pct[40:] = np.nan
-        return ev
+        import dataclasses
+
+        ev = evaluate_profile(*args, **kwargs)   # read-only arrays: a changed copy
+        msi = np.array(ev.msi_pct)
+        msi[40:] = np.nan
+        return dataclasses.replace(ev, msi_pct=msi)
 
     import ms_speed_planner.tools.cmd_evaluate as cmd_evaluate
 
