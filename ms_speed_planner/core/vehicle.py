@@ -161,7 +161,7 @@ def move_to_stop(v0_mps: float, a0_mps2: float, distance_m: float, *, a_max_mps2
     a bump with zero speed and acceleration at both ends, so that v0 = 0
     works too (the cubic then cannot move at all): the length is
     T (v0/2 + T a0/12 + c/30), and for each T that fixes c.  The shortest T
-    on a geometric grid (refined by bisection) with v >= 0, |a| <= a_max and
+    on a geometric grid (refined between its neighbours) with v >= 0, |a| <= a_max and
     |j| <= j_max is taken.  From rest, T = (60 d / j_max)^(1/3) when the jerk
     bounds it.  Returns None when no T up to 120 s fits (or ``distance_m``
     <= 0).  This is the move of the last metres below v_min, where the
@@ -173,20 +173,22 @@ def move_to_stop(v0_mps: float, a0_mps2: float, distance_m: float, *, a_max_mps2
         return None
     check = np.linspace(0.0, 1.0, 201)
 
-    def fits(big_t: float) -> bool:
-        p = _quartic_stop(v0, a0, d, big_t, check)
-        return bool(p.v_mps.min() >= -1e-9 and np.abs(p.a_mps2).max() <= a_max_mps2 * (1 + 1e-9)
-                    and np.abs(p.j_mps3).max() <= j_max_mps3 * (1 + 1e-9))
+    def fits(big_t: np.ndarray) -> np.ndarray:   # for each T (a column) at once
+        p = _quartic_stop(v0, a0, d, big_t[None, :], check[:, None])
+        return ((p.v_mps.min(axis=0) >= -1e-9) & (np.abs(p.a_mps2).max(axis=0) <= a_max_mps2 * (1 + 1e-9))
+                & (np.abs(p.j_mps3).max(axis=0) <= j_max_mps3 * (1 + 1e-9)))
 
-    grid = np.geomspace(0.05, 120.0, 120)
-    ok = [t for t in grid if fits(float(t))]
-    if not ok:
+    grid = np.geomspace(0.05, 120.0, 60)
+    ok = np.flatnonzero(fits(grid))
+    if not ok.size:
         return None
-    hi = float(ok[0])
-    lo = float(grid[np.searchsorted(grid, hi) - 1]) if hi > grid[0] else hi
-    for _ in range(30 if lo < hi else 0):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (lo, mid) if fits(mid) else (mid, hi)
+    hi = float(grid[ok[0]])
+    lo = float(grid[ok[0] - 1]) if ok[0] > 0 else hi
+    for _ in range(5 if lo < hi else 0):   # 5 x 15 candidates: T to 1e-7 of the grid's 14 % steps
+        cand = np.linspace(lo, hi, 17)[1:-1]
+        good = fits(cand)
+        k = int(np.argmax(good)) if good.any() else cand.size
+        lo, hi = (float(cand[k - 1]) if k > 0 else lo), (float(cand[k]) if k < cand.size else hi)
     n = max(2, int(np.ceil(hi / dt_s)) + 1)
     return _quartic_stop(v0, a0, d, hi, np.linspace(0.0, 1.0, n))
 
