@@ -407,7 +407,7 @@ class SpeedPlannerNode(LifecycleNode):
                 unit = "%" if msg.percentage else "m/s"
                 level, accepted, text = ERROR, False, (f"rejected speed limit {value!r} {unit}: must be 0 (none) or "
                                                        f"> 0 {'and <= 100 %' if msg.percentage else 'm/s'}"
-                                                       + (f" (it is {limit!r} m/s)" if msg.percentage else ""))
+                                                       + (f" (it is {limit!r} m/s)" if math.isfinite(limit) else ""))
             else:
                 self._speed_limit = None if limit is None else (value, bool(msg.percentage))
                 self._apply_speed_limit()
