@@ -225,7 +225,11 @@ def final_stop_ok(road: Road, v_mps: float, a_mps2: float, distance_m: float, co
     if distance_m <= 0.0 or not final_stop_feasible(v_mps, a_mps2, distance_m, a_max_mps2=config.a_max_mps2,
                                                     j_max_mps3=config.j_max_mps3):
         return False
-    stop = final_stop(v_mps, a_mps2, distance_m, dt_s=0.05)
+    return _keeps_a_max(road, final_stop(v_mps, a_mps2, distance_m, dt_s=0.05), distance_m, config)
+
+
+def _keeps_a_max(road: Road, stop: TimeProfile, distance_m: float, config: PlannerConfig) -> bool:
+    """Whether a stop over the last ``distance_m`` keeps sqrt(a_t^2 + (v^2 rho)^2) <= a_max where the road curves."""
     rho = road.curvature(np.clip(road.length_m - distance_m + stop.s_m, 0.0, road.length_m))
     return bool(np.max(np.hypot(stop.a_mps2, stop.v_mps**2 * rho)) <= config.a_max_mps2 * (1 + 1e-9))
 
@@ -263,10 +267,7 @@ def move_to_stop_ok(road: Road, v_mps: float, a_mps2: float, distance_m: float, 
     """
     move = move_to_stop(v_mps, a_mps2, distance_m, a_max_mps2=config.a_max_mps2, j_max_mps3=config.j_max_mps3,
                         dt_s=0.05) if distance_m > 0.0 else None
-    if move is None:
-        return False
-    rho = road.curvature(np.clip(road.length_m - distance_m + move.s_m, 0.0, road.length_m))
-    return bool(np.max(np.hypot(move.a_mps2, move.v_mps**2 * rho)) <= config.a_max_mps2 * (1 + 1e-9))
+    return move is not None and _keeps_a_max(road, move, distance_m, config)
 
 
 def plan_state_at(plan: OcpSolution, t_s: float) -> tuple[float, float, float]:
@@ -663,7 +664,7 @@ class PlannerSession:
                 cap = min(float(np.min(ahead)), self.speed_limit_at(self._s_m))
                 if float(move.v_mps.max()) <= cap + 1e-9:
                     # the last metres in one move
-                    self._stop, self._stop_start_ns, self._stop_ref = move, stamp, (v_meas, a0)
+                    self._stop, self._stop_start_ns = move, stamp
                     report.events.append((OK, f"end of path in {remaining:.2f} m: moving there from "
                                               f"{v_meas:.2f} m/s and stopping, {move.t_s[-1]:.1f} s"))
                     return self._follow_stop(stamp, report), None
@@ -743,7 +744,6 @@ class PlannerSession:
                                             f"{need:.2f} m, {need - distance:.2f} m beyond it"))
             self._stop, distance = move, need
         self._stop_start_ns = stamp
-        self._stop_ref = (v, a)
         report.events.append((OK, f"end of path in {self.road.length_m - self._s_m:.2f} m: final stop from "
                                   f"{v:.2f} m/s, {a:.2f} m/s^2 over {distance:.2f} m"))
         return self._follow_stop(stamp, report)

@@ -125,20 +125,21 @@ def final_stop(v0_mps: float, a0_mps2: float, distance_m: float, *, dt_s: float 
         return TimeProfile(z, z, np.full(1, max(v0_mps, 0.0)), np.full(1, a0_mps2), z)
     n = max(2, int(np.ceil(big_t / dt_s)) + 1)
     tau = np.linspace(0.0, 1.0, n)
-    v0, ta = float(v0_mps), big_t * float(a0_mps2)
-    return TimeProfile(
-        t_s=tau * big_t,
-        s_m=big_t * (v0 * (tau - tau**3 + tau**4 / 2.0) + ta * (tau**2 / 2.0 - 2.0 * tau**3 / 3.0 + tau**4 / 4.0)),
-        v_mps=v0 * (1.0 - 3.0 * tau**2 + 2.0 * tau**3) + ta * (tau - 2.0 * tau**2 + tau**3),
-        a_mps2=(v0 * (-6.0 * tau + 6.0 * tau**2) + ta * (1.0 - 4.0 * tau + 3.0 * tau**2)) / big_t,
-        j_mps3=(v0 * (-6.0 + 12.0 * tau) + ta * (-4.0 + 6.0 * tau)) / big_t**2,
-    )
+    return _hermite_stop(float(v0_mps), float(a0_mps2), 0.0, big_t, tau)
 
 
 def _quartic_stop(v0: float, a0: float, distance_m: float, big_t: float, tau: np.ndarray) -> TimeProfile:
     """The quartic in time from (v0, a0) to v = a = 0 over ``distance_m`` in ``big_t`` (:func:`move_to_stop`)."""
+    return _hermite_stop(v0, a0, 30.0 * (distance_m / big_t - v0 / 2.0 - big_t * a0 / 12.0), big_t, tau)
+
+
+def _hermite_stop(v0: float, a0: float, c: float, big_t: float, tau: np.ndarray) -> TimeProfile:
+    """
+    The stop v(tau) = v0 (1 - 3 tau^2 + 2 tau^3) + T a0 (tau - 2 tau^2 + tau^3) + c tau^2 (1 - tau)^2.
+
+    c = 0 is the cubic of :func:`final_stop`; c != 0 the quartic of :func:`move_to_stop`.
+    """
     ta = big_t * a0
-    c = 30.0 * (distance_m / big_t - v0 / 2.0 - ta / 12.0)
     return TimeProfile(
         t_s=tau * big_t,
         s_m=big_t * (v0 * (tau - tau**3 + tau**4 / 2.0) + ta * (tau**2 / 2.0 - 2.0 * tau**3 / 3.0 + tau**4 / 4.0)
