@@ -232,11 +232,15 @@ def test_faults_stop_the_vehicle_and_commands_stay_bounded(tmp_path):
         faults("a position jump of 900 m", lambda: setattr(vehicle, "s_m", s_before + 900.0),
                lambda: setattr(vehicle, "s_m", s_before), ("jumped",))
 
+        # the node keeps only the latest odometry (depth 1): the vehicle pauses so that it cannot
+        # overwrite the NaN message before the node takes it
+        vehicle.running = False
         since = len(c.status.messages)
         c.pub_odom.publish(odometry_msg(1.0, 2.0, 0.0, float("nan"), stamp=peer.node.get_clock().now().to_msg()))
         st = c.wait_status(lambda m: not m.accepted and "NaN" in m.message, 10.0, "the NaN odometry rejected",
                            since=since)
         assert "twist.linear.x" in st.message
+        vehicle.running = True
 
         since = len(c.status.messages)
         c.pub_limit.publish(SpeedLimit(percentage=False, speed_limit=8.0))

@@ -211,6 +211,21 @@ def test_sweep_writes_runs_table_and_plots(tmp_path, winding):
     assert cli.main(["sweep", "--route", str(route), "--out", str(out / "x"), "--weights", "fast=1"]) == 2
 
 
+@pytest.mark.parametrize("start_m", [2000.0, 7450.0])
+def test_a_road_shorter_than_the_horizon_has_a_solution_every_tick(start_m):
+    """
+    100 m of the Furka, from rest: the horizon reaches far beyond the end of the road.  Its nodes there
+    were spaced by the previous plan's last speed (11 m/s), 5 s apart at the v_min beyond the end, and
+    almost every minimum-time tick failed; they are now spaced by the braking envelope.
+    """
+    road = load_road(ROUTES / "alps_furka_pass_west.csv").slice(start_m, start_m + 100.0)
+    cfg = PlannerConfig(cost="min_time")
+    result = plan_route(road, cfg)
+    assert result.solver_failures == 0, result.failure_status
+    assert_constraints(result, cfg)
+    assert_stops_at_the_end(result, road)
+
+
 @pytest.mark.slow
 def test_susceptibility_scales_the_msi_and_only_the_adaptive_profile():
     """

@@ -112,6 +112,7 @@ class HorizonPlanner:
         # a share of the acceleration bound: leaves room for the jerk ramps and the lateral share
         self._env_s = s
         self._env_v = braking_envelope(s, v_lim, decel_mps2=STOP_DECEL_SHARE * config.a_max_mps2)
+        self._env_s_list, self._env_v_list = s.tolist(), self._env_v.tolist()
         self._envelope_key = key
 
     def speed_bound(self, s_m: np.ndarray, config: PlannerConfig) -> np.ndarray:
@@ -156,7 +157,11 @@ class HorizonPlanner:
         four in five) keeps the previous nodes ahead, and only its first step
         is shorter, down to that share of v0 * step_time_s.  Ideal tracking
         (``plan``, 2 Hz) starts at the previous second node and builds a new
-        grid every tick either way.  Beyond the end of the road the curvature is 0;
+        grid every tick either way.  Beyond the previous plan's last node, the
+        predicted speed is its last speed capped by the braking envelope: on a
+        road shorter than the horizon, an uncapped 11 m/s put nodes 5 s apart at
+        the v_min beyond the end, and almost every minimum-time tick failed.
+        Beyond the end of the road the curvature is 0;
         :meth:`stop_envelope` bounds the speed, so the plan slows to v_min there.
         """
         self._update_envelope(config)
@@ -170,9 +175,15 @@ class HorizonPlanner:
             s[1:] = prev[0][1:]
         else:
             ps, pv = (prev[0].tolist(), prev[1].tolist()) if prev is not None else (None, None)
+            env_s, env_v = self._env_s_list, self._env_v_list
             s_k = float(s0_m)
             for k in range(n):
-                v = v0_mps if k == 0 or prev is None else _interp_scalar(s_k, ps, pv)
+                if k == 0 or prev is None:
+                    v = v0_mps
+                elif s_k < ps[-1]:
+                    v = _interp_scalar(s_k, ps, pv)
+                else:   # beyond the previous plan: its last speed, but no faster than the braking envelope
+                    v = min(pv[-1], _interp_scalar(s_k, env_s, env_v))
                 s_k += self.step_time_s * max(v, v_floor)
                 s[k + 1] = s_k
         ds = np.diff(s)
