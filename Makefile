@@ -61,7 +61,7 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST MPLBACKEND=Agg \
-	$(VENV)/bin/python -m pytest -q -p no:cacheprovider test
+	$(VENV)/bin/python -m pytest -q -p no:cacheprovider -n 2 --dist loadgroup test
 
 bench: $(STAMP)
 	$(VENV)/bin/python bench/bench_ocp.py

@@ -10,7 +10,8 @@ Tiers (pytest markers, registered here):
 - ``slow``: anything that takes more than about ten seconds (``pytest -m "not slow"`` is the
   quick tier).
 
-``make test`` runs all of them.
+``make test`` runs all of them, on two pytest-xdist workers: one runs the ``ros`` tests one after
+the other, the other the rest, one file at a time (:func:`pytest_collection_modifyitems`).
 """
 
 from __future__ import annotations
@@ -34,6 +35,21 @@ TIERS = {
 def pytest_configure(config: pytest.Config) -> None:
     for name, text in TIERS.items():
         config.addinivalue_line("markers", f"{name}: {text}")
+    if not config.pluginmanager.hasplugin("xdist"):   # a ROS install's pytest, without pytest-xdist
+        config.addinivalue_line("markers", "xdist_group(name): the pytest-xdist worker group (no effect here)")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """
+    Groups for ``pytest -n 2 --dist loadgroup`` (``make test``): one worker runs every ``ros`` test.
+
+    The ROS tests start nodes and harnesses in subprocesses: run one at a time, as without xdist,
+    they never compete with each other for the two cores. Every other file is one group, so that its
+    module fixtures (whole-road plans) are computed once.
+    """
+    for item in items:
+        group = "ros" if item.get_closest_marker("ros") else item.path.stem
+        item.add_marker(pytest.mark.xdist_group(group))
 
 
 class Routes:

@@ -697,7 +697,6 @@ def test_bad_msi_targets_are_named(tmp_path, capsys, extra, expected):
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.slow
 def test_plan_to_an_msi_target_writes_the_search(tmp_path, capsys):
     out = tmp_path / "budget"
     assert cli.main(["plan", "--route", str(ROUTE), *SHORT, "--msi-target", "5", "--out", str(out), "--no-plot",
