@@ -211,15 +211,18 @@ def test_sweep_writes_runs_table_and_plots(tmp_path, winding):
     assert cli.main(["sweep", "--route", str(route), "--out", str(out / "x"), "--weights", "fast=1"]) == 2
 
 
-@pytest.mark.parametrize("start_m", [2000.0, 7450.0])
-def test_a_road_shorter_than_the_horizon_has_a_solution_every_tick(start_m):
+@pytest.mark.parametrize("start_m, length_m, cost", [(2000.0, 100.0, dict(cost="min_time")),
+                                                     (7450.0, 100.0, dict(cost="min_time")),
+                                                     (5400.0, 40.0, dict(cost="acceleration", c_a=0.03))])
+def test_a_road_shorter_than_the_horizon_has_a_solution_every_tick(start_m, length_m, cost):
     """
-    100 m of the Furka, from rest: the horizon reaches far beyond the end of the road.  Its nodes there
-    were spaced by the previous plan's last speed (11 m/s), 5 s apart at the v_min beyond the end, and
-    almost every minimum-time tick failed; they are now spaced by the braking envelope.
+    A short piece of the Furka, from rest: the horizon reaches far beyond the end of the road.  Its nodes
+    there were spaced by the previous plan's last speed (11 m/s), 5 s apart at the v_min beyond the end;
+    almost every tick failed, and on the 40 m the fallbacks drove 15 m beyond the end.  They are now
+    spaced by the braking envelope.
     """
-    road = load_road(ROUTES / "alps_furka_pass_west.csv").slice(start_m, start_m + 100.0)
-    cfg = PlannerConfig(cost="min_time")
+    road = load_road(ROUTES / "alps_furka_pass_west.csv").slice(start_m, start_m + length_m)
+    cfg = PlannerConfig(**cost)
     result = plan_route(road, cfg)
     assert result.solver_failures == 0, result.failure_status
     assert_constraints(result, cfg)
