@@ -18,7 +18,8 @@ from ms_speed_planner.io import analysis as A, atomic, messages as M
 from ms_speed_planner.io import bag as B
 from ms_speed_planner.tools import make_bag as MB
 from ms_speed_planner.tools.cli import DEMO_BAG, DEMO_ROUTE, DEMO_SECTION_M, main
-from ms_speed_planner.core.driver import TrackingVehicle, human_drive
+from ms_speed_planner.core.driver import human_drive
+from ms_speed_planner.core.tracking import HOLD_SPEED_MPS, TrackingVehicle
 from ms_speed_planner.errors import BagError, InputError
 from ms_speed_planner.core.road import Road
 from ms_speed_planner.io.road_files import load_road
@@ -248,21 +249,20 @@ def test_driven_motion_evaluates_the_trip(made):
 # --- the closed-loop vehicle ------------------------------------------------------------------------
 
 def test_ideal_tracking_meets_each_command(road):
+    """A command consistent with the state (constant jerk in time) is driven exactly: closed forms."""
     v = TrackingVehicle(road, s_m=10.0, v_mps=2.0)
-    v.command(v_mps=3.0, horizon_s=0.1)
+    j, T = 2.0, 0.1
+    v.command(v_mps=2.0 + 0.5 * j * T**2, horizon_s=T, a_mps2=j * T)
     v.advance(0.05)
-    assert v.v_mps == pytest.approx(2.5) and v.a_t_mps2 == pytest.approx(10.0)
+    assert v.j_mps3 == pytest.approx(j) and v.a_t_mps2 == pytest.approx(j * 0.05)
     v.advance(0.05)
-    assert v.v_mps == pytest.approx(3.0)
-    assert v.s_m == pytest.approx(10.0 + 0.1 * 2.5)
-    v.advance(0.1)                                 # no new command: the speed is held
-    assert v.v_mps == pytest.approx(3.0) and v.s_m == pytest.approx(10.55)
+    assert (v.v_mps, v.a_t_mps2) == pytest.approx((2.0 + 0.5 * j * T**2, j * T))
+    assert v.s_m == pytest.approx(10.0 + 2.0 * T + j * T**3 / 6.0)
     x, y, heading, yaw_rate = v.pose()
     assert (x, y) == pytest.approx(tuple(float(c) for c in road.position(v.s_m)))
-    assert yaw_rate == pytest.approx(3.0 * float(road.curvature(v.s_m)))
+    assert yaw_rate == pytest.approx(v.v_mps * float(road.curvature(v.s_m)))
     # beyond the end of the road: straight on along the last heading, until commanded to stop
     v.set_road(road, s_m=road.length_m - 1.0)
-    v.command(v_mps=2.0, horizon_s=0.1)
     v.advance(1.5)
     x, y, heading, yaw_rate = v.pose()
     x1, y1 = (float(c) for c in road.position(road.length_m))
@@ -270,18 +270,57 @@ def test_ideal_tracking_meets_each_command(road):
     assert v.s_m > road.length_m and yaw_rate == 0.0 and heading == pytest.approx(h1)
     assert (x, y) == pytest.approx((x1 + (v.s_m - road.length_m) * math.cos(h1),
                                     y1 + (v.s_m - road.length_m) * math.sin(h1)))
+    # a command it cannot meet within the bounds (rest within 0.1 s) is driven within them
+    before = v.v_mps
     v.command(v_mps=0.0, horizon_s=0.1)
     v.advance(0.1)
-    assert v.v_mps == 0.0
+    assert 0.0 < v.v_mps < before
+    assert v.max_j_mps3 <= 3.0 + 1e-9 and v.max_a_total_mps2 <= 2.94 + 1e-9
 
 
-def test_lag_tracking_is_first_order(road):
+def test_lag_tracking_follows_a_braking_ramp_a_time_constant_behind(road):
+    """
+    Commands every 0.1 s along v_ref(t) = 10 - 2 t: a first-order lag settles at the ramp's slope,
+    tau * 2 m/s above it (closed form).  The reference used to restart from the vehicle's speed at every
+    command, and the vehicle braked at a quarter of what it was commanded.
+    """
+    tau, a = 0.5, 2.0
+    v = TrackingVehicle(road, s_m=0.0, v_mps=10.0, time_constant_s=tau)
+    t = 0.0
+    speeds = []
+    while t < 4.0 - 1e-9:
+        v.command(v_mps=10.0 - a * (t + 0.1), horizon_s=0.1)
+        v.advance(0.1)
+        t += 0.1
+        speeds.append(v.v_mps)
+    assert (speeds[-11] - speeds[-1]) / 1.0 == pytest.approx(a, rel=0.02)
+    assert speeds[-1] - (10.0 - a * t) == pytest.approx(a * tau, rel=0.05)
+
+
+def test_lag_tracking_keeps_the_bounds_and_a_commanded_stop_comes_to_rest(road):
+    """
+    tau = 0.5 s: the speed approaches the command without overshoot, within the bounds.  Stop
+    commands every 0.1 s, as the session sends them, bring it to rest: the demand decays with the
+    speed, and the vehicle used to creep on at ever lower speed for minutes (a replay then never
+    ended).
+    """
     v = TrackingVehicle(road, s_m=0.0, v_mps=0.0, time_constant_s=0.5)
-    v.command(v_mps=4.0, horizon_s=0.1)
-    v.advance(0.5)
-    assert v.v_mps == pytest.approx(4.0 * (1.0 - math.exp(-1.0)))
-    assert v.s_m == pytest.approx(4.0 * 0.5 - 4.0 * 0.5 * (1.0 - math.exp(-1.0)))
+    speeds = []
+    for _ in range(100):
+        v.command(v_mps=4.0, horizon_s=0.1)
+        v.advance(0.1)
+        speeds.append(v.v_mps)
+    assert np.all(np.diff(speeds) >= -1e-12) and 3.99 < speeds[-1] <= 4.0
+    # the curvature changes within an integration step: a_n by a few 1e-6 m/s^2
+    assert v.max_j_mps3 <= 3.0 + 1e-9 and v.max_a_total_mps2 <= 2.94 * (1 + 1e-5)
+    ticks = 0
+    while v.v_mps > 0.0 and ticks < 600:
+        v.command(v_mps=0.0, horizon_s=0.1)
+        v.advance(0.1)
+        ticks += 1
+    assert v.v_mps == 0.0 and ticks < 100, ticks   # at rest within 10 s
+    s_rest = v.s_m
     v.command(v_mps=0.0, horizon_s=0.1)
-    for _ in range(200):
-        v.advance(0.05)
-    assert v.v_mps == 0.0          # it does stop (the replay ends once the vehicle stands still)
+    v.advance(1.0)
+    assert (v.v_mps, v.a_t_mps2, v.s_m) == (0.0, 0.0, s_rest)
+    assert HOLD_SPEED_MPS <= 0.01

@@ -236,6 +236,26 @@ def test_closed_loop_keeps_the_bounds_between_nodes_and_stops_at_the_end():
     assert stamps == sorted(set(stamps))
 
 
+def test_a_lagging_vehicle_leaves_the_launch_comes_to_rest_and_the_run_ends():
+    """
+    tau = 0.5 s: the vehicle lags the commands, within the bounds.  It used to approach v_min from
+    below for ever, so the session launched it for the whole road at 1 m/s; and commanded to stop it
+    crept on below 1e-6 m/s, so every closed loop with a lag ran to its time limit.  Now it is planned
+    from v_min within 2 % of it and held at rest below 1 cm/s.  The planner does not know the lag,
+    which carries the vehicle beyond the end (docs/replay.md).
+    """
+    t = np.linspace(0.0, 0.75 * math.pi, 30)
+    road = Road.from_points(60.0 * np.cos(t) * (1 + 0.2 * t), 60.0 * np.sin(t), source="<spiral>")
+    res = simulate_closed_loop(road, CFG, start_v_mps=0.0, time_constant_s=0.5, max_duration_s=600.0)
+    assert max(st.odometry.v_mps for st in res.steps) > 5.0 * CFG.v_min_mps
+    assert res.arrived and res.steps[-1].odometry.v_mps == 0.0
+    driven_s = (res.steps[-1].odometry.stamp_ns - res.steps[0].odometry.stamp_ns) / 1e9
+    assert driven_s < 60.0, driven_s
+    assert res.final_past_end_m >= 0.0
+    assert res.max_a_total_mps2 <= CFG.a_max_mps2 * (1 + 1e-3)
+    assert res.max_j_mps3 <= CFG.j_max_mps3 + 1e-9
+
+
 @pytest.mark.slow
 def test_closed_loop_is_deterministic():
     road = straight(150.0)

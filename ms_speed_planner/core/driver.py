@@ -1,5 +1,5 @@
 """
-Simulated drivers: the human-like driver of ``make-bag`` and the vehicle of a closed-loop replay.
+The simulated human driver of ``make-bag`` (the closed-loop vehicle is :mod:`.tracking`).
 
 Pure module (numpy and the road only).
 
@@ -10,10 +10,6 @@ Pure module (numpy and the road only).
     maximum speed, with bounded acceleration and deceleration; the drive
     starts and ends at rest.  Nothing here optimises motion sickness: it is
     the recorded drive the planner is compared with.
-:class:`TrackingVehicle`
-    A point mass on the road that follows the planner's commands in a
-    closed-loop replay: ideal tracking (the paper's assumption: the commanded
-    speed is reached exactly one tick later) or a first-order lag.
 
 How the human-like speed profile is made
 ----------------------------------------
@@ -37,7 +33,6 @@ import math
 
 import numpy as np
 
-from ms_speed_planner.core.tracking import pose_on_road
 from ms_speed_planner.errors import InputError
 
 
@@ -276,98 +271,3 @@ def human_drive(road, *, a_lat_max_mps2: float = 2.0, v_max_mps: float = 36.11, 
     return DriveProfile(t_s=t, s_m=s_t, x_m=np.asarray(x, dtype=float), y_m=np.asarray(y, dtype=float),
                         heading_rad=np.asarray(road.heading(s_t), dtype=float), v_mps=v_t, a_t_mps2=a_t,
                         curvature_1pm=np.asarray(road.curvature(s_t), dtype=float))
-
-
-# ================================================================================================
-# the vehicle of a closed-loop replay
-
-
-SNAP_MPS = 1e-4
-"""A lagging vehicle this close to its commanded speed has reached it [m/s] (so that it can stop)."""
-
-
-class TrackingVehicle:
-    """
-    A point mass on a road that tracks commanded speeds.
-
-    Parameters
-    ----------
-    road : ms_speed_planner.core.road.Road
-        The road it drives on (position, heading and curvature come from it).
-    s_m : float
-        Start position along the road [m].
-    v_mps : float
-        Start speed [m/s].
-    time_constant_s : float
-        0 for ideal tracking: a command (v, horizon) is met exactly, the
-        speed changing linearly to v over the horizon and then held, as the
-        paper's simulation assumes.  > 0: a first-order lag
-        dv/dt = (v_cmd - v) / time_constant_s towards the commanded speed.
-
-    Notes
-    -----
-    The vehicle never reverses.  It does not stop by itself at the end of
-    the road: the planner commands the stop (beyond the end it drives on
-    straight, see :meth:`pose`).
-    """
-
-    def __init__(self, road, *, s_m: float, v_mps: float = 0.0, time_constant_s: float = 0.0) -> None:
-        if not (time_constant_s >= 0.0 and math.isfinite(time_constant_s)):
-            raise InputError(f"tracking time constant {time_constant_s!r} s must be >= 0")
-        self.road = road
-        self.s_m = float(np.clip(s_m, 0.0, road.length_m))
-        self.v_mps = max(float(v_mps), 0.0)
-        self.a_t_mps2 = 0.0
-        self.time_constant_s = float(time_constant_s)
-        self._v_cmd = self.v_mps
-        self._ramp_left_s = 0.0
-        self._slope = 0.0
-
-    def set_road(self, road, *, s_m: float) -> None:
-        """Continue on another road (a new path), from position ``s_m`` on it."""
-        self.road = road
-        self.s_m = float(np.clip(s_m, 0.0, road.length_m))
-
-    def command(self, *, v_mps: float, horizon_s: float) -> None:
-        """
-        Take a command: reach ``v_mps`` after ``horizon_s`` (ideal) or track it (lag).
-
-        Parameters
-        ----------
-        v_mps : float
-            Commanded speed [m/s] (negative values are taken as 0).
-        horizon_s : float
-            Time in which the ideal vehicle reaches it (the node's tick period) [s].
-        """
-        self._v_cmd = max(float(v_mps), 0.0)
-        if self.time_constant_s == 0.0:
-            self._ramp_left_s = max(float(horizon_s), 1e-9)
-            self._slope = (self._v_cmd - self.v_mps) / self._ramp_left_s
-
-    def advance(self, dt_s: float) -> None:
-        """Move on by ``dt_s`` seconds."""
-        if dt_s <= 0.0:
-            return
-        if self.time_constant_s > 0.0:
-            tau = self.time_constant_s
-            e = math.exp(-dt_s / tau)
-            dv = self.v_mps - self._v_cmd
-            ds = self._v_cmd * dt_s + dv * tau * (1.0 - e)
-            self.v_mps = self._v_cmd + dv * e
-            if abs(self.v_mps - self._v_cmd) < SNAP_MPS:   # the exponential would never arrive
-                self.v_mps = self._v_cmd
-            self.a_t_mps2 = (self._v_cmd - self.v_mps) / tau
-        else:
-            ramp = min(dt_s, self._ramp_left_s)
-            v0 = self.v_mps
-            v1 = v0 + self._slope * ramp
-            ds = 0.5 * (v0 + v1) * ramp + v1 * (dt_s - ramp)
-            self._ramp_left_s -= ramp
-            self.v_mps = v1 if self._ramp_left_s > 0.0 else self._v_cmd
-            self.a_t_mps2 = self._slope if self._ramp_left_s > 0.0 else 0.0
-        self.v_mps = max(self.v_mps, 0.0)
-        self.s_m += max(ds, 0.0)
-
-    def pose(self) -> tuple[float, float, float, float]:
-        """Return (x [m], y [m], heading [rad], yaw rate [rad/s]) now (:func:`pose_on_road`)."""
-        return pose_on_road(self.road, self.s_m, self.v_mps)

@@ -62,6 +62,9 @@ END_TOLERANCE_M = 0.25
 it moves on to it.  The value is nav2's default goal tolerance (``xy_goal_tolerance``) [m]."""
 STANDSTILL_MPS = 0.05
 """Below this measured speed the vehicle is at rest [m/s]."""
+V_MIN_TOLERANCE_SHARE = 0.02
+"""A measured speed this share below v_min is planned from v_min: a vehicle that lags the launch's command
+approaches v_min from below and would never reach it [1]."""
 MAX_PLAUSIBLE_ACCEL_MPS2 = 15.0
 """Beyond about 1.5 g of lateral or longitudinal acceleration no road vehicle's tyres hold: a sensor fault [m/s^2]."""
 
@@ -652,7 +655,7 @@ class PlannerSession:
             return self._follow_stop(stamp, report), None
         if remaining <= 0.5 * cfg.v_min_mps * big_t:
             return self._begin_stop(stamp, v_meas, a0, max(remaining, 0.0), report), None
-        if v_meas < cfg.v_min_mps:
+        if v_meas < cfg.v_min_mps * (1.0 - V_MIN_TOLERANCE_SHARE):
             # from rest the quickest move of d metres peaks at 1.875 d^(2/3) (j_max/60)^(1/3); within three
             # times the d that peaks at v_min, one move to the end (in time: the NMPC needs v >= v_min) is
             # shorter than a launch to v_min, the NMPC and a stop from it
@@ -676,7 +679,7 @@ class PlannerSession:
             return self._finish(self._make_command(stamp, v1, a1, "planning", report, ref=(v_meas, a0)),
                                 report), None
         x0 = np.zeros(N_X)
-        x0[IX_V], x0[IX_A] = v_meas, a0
+        x0[IX_V], x0[IX_A] = max(v_meas, cfg.v_min_mps), a0
         x0[2:] = self.estimator.state
         solve_config = self.budget.config(self._config_for_solve(), self._s_m, self._msi_state())
         _, _, sol = self._planner.solve(self._s_m, x0, solve_config, v_limit_mps=self.external_limit_mps)

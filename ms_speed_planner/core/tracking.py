@@ -20,7 +20,8 @@ ideal (``time_constant_s = 0``)
 first-order lag (``time_constant_s > 0``)
     The acceleration demand (v_ref(t) - v) / tau follows a speed reference
     that ramps linearly to the command over T, rate-limited by j_max and
-    clipped to a_max, in steps of :data:`LAG_STEP_S`.
+    clipped to a_max, in steps of :data:`LAG_STEP_S`.  Commanded to stop, it
+    is held at rest once below :data:`HOLD_SPEED_MPS`.
 
 Beyond the end of the road it goes on straight along the last heading; it
 stops only when commanded to, and never reverses.
@@ -38,6 +39,8 @@ LAG_STEP_S = 0.01
 """Integration step of the lagging vehicle [s]."""
 SAMPLE_STEP_S = 0.01
 """Step at which the driven maxima are sampled [s]."""
+HOLD_SPEED_MPS = 0.01
+"""Lag model: below this speed [m/s], a commanded stop holds the vehicle at rest (its brake)."""
 
 
 def pose_on_road(road, s_m: float, v_mps: float) -> tuple[float, float, float, float]:
@@ -140,7 +143,11 @@ class TrackingVehicle:
         j_end = float(np.clip(j_a + j_b * big_t, -lim, lim))
         j_a = float(np.clip(j_a, -lim, lim))
         self._j_a, self._j_b = j_a, (j_end - j_a) / big_t
-        self._v_start, self._v_cmd, self._ramp_s, self._since_s = v0, v_cmd, big_t, 0.0
+        # lag model: the reference goes on from where it is, not from the vehicle's speed (re-anchored
+        # there at every command, it never let the vehicle catch up: a quarter of a commanded braking)
+        frac = min(self._since_s / self._ramp_s, 1.0) if self._ramp_s > 0.0 else 1.0
+        v_ref = self._v_start + (self._v_cmd - self._v_start) * frac if self.time_constant_s > 0.0 else v0
+        self._v_start, self._v_cmd, self._ramp_s, self._since_s = v_ref, v_cmd, big_t, 0.0
 
     def advance(self, dt_s: float) -> None:
         """Move on by ``dt_s`` seconds."""
@@ -201,7 +208,9 @@ class TrackingVehicle:
         v_ref = self._v_start + (self._v_cmd - self._v_start) * frac
         a_des = float(np.clip((v_ref - self.v_mps) / self.time_constant_s, -self.a_max_mps2, self.a_max_mps2))
         j = float(np.clip((a_des - self.a_t_mps2) / dt, -self.j_max_mps3, self.j_max_mps3))
-        if self.v_mps <= 0.0 and self.a_t_mps2 + j * dt <= 0.0 and v_ref <= 0.0:
+        # the demand decays with v, so a commanded stop would only approach rest, never reach it
+        if (self.v_mps <= 0.0 and self.a_t_mps2 + j * dt <= 0.0 and v_ref <= 0.0) or (
+                self._v_cmd == 0.0 and self.v_mps < HOLD_SPEED_MPS):
             self.v_mps, self.a_t_mps2, self.j_mps3 = 0.0, 0.0, 0.0
             return
         self.j_mps3 = j
