@@ -158,9 +158,10 @@ class HorizonPlanner:
         is shorter, down to that share of v0 * step_time_s.  Ideal tracking
         (``plan``, 2 Hz) starts at the previous second node and builds a new
         grid every tick either way.  Beyond the previous plan's last node, the
-        predicted speed is its last speed capped by the braking envelope: on a
-        road shorter than the horizon, an uncapped 11 m/s put nodes 5 s apart at
-        the v_min beyond the end, and almost every minimum-time tick failed.
+        predicted speed is its last speed capped by the braking envelope, so that
+        a horizon reaching beyond a short road's end keeps steps of about
+        step_time_s there too (docs/performance.md, "A road shorter than the
+        horizon").
         Beyond the end of the road the curvature is 0;
         :meth:`stop_envelope` bounds the speed, so the plan slows to v_min there.
         """

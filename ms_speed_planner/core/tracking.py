@@ -143,10 +143,10 @@ class TrackingVehicle:
         j_end = float(np.clip(j_a + j_b * big_t, -lim, lim))
         j_a = float(np.clip(j_a, -lim, lim))
         self._j_a, self._j_b = j_a, (j_end - j_a) / big_t
-        # lag model: the reference goes on from where it is, not from the vehicle's speed (re-anchored
-        # there at every command, it never let the vehicle catch up: a quarter of a commanded braking)
-        frac = min(self._since_s / self._ramp_s, 1.0) if self._ramp_s > 0.0 else 1.0
-        v_ref = self._v_start + (self._v_cmd - self._v_start) * frac if self.time_constant_s > 0.0 else v0
+        # lag model: the reference goes on from where it is, not from the vehicle's speed, so that the
+        # vehicle settles a time constant behind the commands (a reference re-anchored at the vehicle's
+        # speed would pull it only a fraction of the way each tick)
+        v_ref = self._v_reference(self._since_s) if self.time_constant_s > 0.0 else v0
         self._v_start, self._v_cmd, self._ramp_s, self._since_s = v_ref, v_cmd, big_t, 0.0
 
     def advance(self, dt_s: float) -> None:
@@ -203,9 +203,13 @@ class TrackingVehicle:
         """The largest |a_t| that keeps sqrt(a_t^2 + a_n^2) <= a_max here (a traction-limited actuator)."""
         return math.sqrt(max(self.a_max_mps2**2 - self.a_n_mps2**2, 0.0))
 
+    def _v_reference(self, since_s: float) -> float:
+        """The lag model's speed reference ``since_s`` after the last command [m/s]."""
+        frac = min(since_s / self._ramp_s, 1.0) if self._ramp_s > 0.0 else 1.0
+        return self._v_start + (self._v_cmd - self._v_start) * frac
+
     def _lag_step(self, dt: float) -> None:
-        frac = min((self._since_s + dt) / self._ramp_s, 1.0) if self._ramp_s > 0.0 else 1.0
-        v_ref = self._v_start + (self._v_cmd - self._v_start) * frac
+        v_ref = self._v_reference(self._since_s + dt)
         a_des = float(np.clip((v_ref - self.v_mps) / self.time_constant_s, -self.a_max_mps2, self.a_max_mps2))
         j = float(np.clip((a_des - self.a_t_mps2) / dt, -self.j_max_mps3, self.j_max_mps3))
         # the demand decays with v, so a commanded stop would only approach rest, never reach it
