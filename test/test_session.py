@@ -31,6 +31,12 @@ def straight(length_m: float = 3000.0, **kw) -> Road:
     return Road.from_points(x, np.zeros_like(x), source="<straight>", **kw)
 
 
+def spiral() -> Road:
+    """165 m of a widening spiral, curving all the way."""
+    t = np.linspace(0.0, 0.75 * math.pi, 30)
+    return Road.from_points(60.0 * np.cos(t) * (1 + 0.2 * t), 60.0 * np.sin(t), source="<spiral>")
+
+
 class Drive:
     """Feeds a session odometry of a vehicle moving along the x axis, and checks every command."""
 
@@ -226,8 +232,7 @@ def test_a_frame_mismatch_is_rejected(session):
 @pytest.mark.slow
 def test_closed_loop_keeps_the_bounds_between_nodes_and_stops_at_the_end():
     """The motion the passenger feels, on a winding road: |a| <= a_max and |j| <= j_max, then the stop."""
-    t = np.linspace(0.0, 0.75 * math.pi, 30)
-    road = Road.from_points(60.0 * np.cos(t) * (1 + 0.2 * t), 60.0 * np.sin(t), source="<spiral>")
+    road = spiral()
     res = simulate_closed_loop(road, CFG, start_v_mps=0.0)
     assert res.arrived and abs(res.final_past_end_m) <= 0.05
     assert res.max_a_total_mps2 <= CFG.a_max_mps2 * (1 + 1e-3)
@@ -244,8 +249,7 @@ def test_a_lagging_vehicle_leaves_the_launch_comes_to_rest_and_the_run_ends():
     from v_min within 2 % of it and held at rest below 1 cm/s.  The planner does not know the lag,
     which carries the vehicle beyond the end (docs/replay.md).
     """
-    t = np.linspace(0.0, 0.75 * math.pi, 30)
-    road = Road.from_points(60.0 * np.cos(t) * (1 + 0.2 * t), 60.0 * np.sin(t), source="<spiral>")
+    road = spiral()
     res = simulate_closed_loop(road, CFG, start_v_mps=0.0, time_constant_s=0.5, max_duration_s=600.0)
     assert max(st.odometry.v_mps for st in res.steps) > 5.0 * CFG.v_min_mps
     assert res.arrived and res.steps[-1].odometry.v_mps == 0.0
