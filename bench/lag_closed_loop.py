@@ -8,7 +8,7 @@ know the lag (docs/replay.md, "A lagging vehicle").
 
 Usage::
 
-    .venv/bin/python bench/lag_closed_loop.py [--time-constants 0,0.2,0.5]
+    .venv/bin/python bench/lag_closed_loop.py [--time-constants 0,0.2,0.3,0.5]
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ PIECES_M = ((7450.0, 7650.0), (1000.0, 2000.0))
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--time-constants", default="0,0.2,0.5", help="tracking time constants [s], comma-separated")
+    parser.add_argument("--time-constants", default="0,0.2,0.3,0.5", help="tracking time constants [s], comma-separated")
     args = parser.parse_args()
     config = load_config(overrides=REPLAY_OVERRIDES)
     road = load_road(ROUTE)

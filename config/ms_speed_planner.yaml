@@ -39,7 +39,7 @@
     position_noise_m: 1.0
     max_heading_error_deg: 90.0
     recovery_samples: 5
-    replan_speed_deviation_mps: 0.5
+    replan_speed_deviation_mps: 2.0
     state_file: ""  # read-only
     autostart: true  # read-only
     path_durability: both  # read-only

@@ -136,9 +136,9 @@ class PlannerConfig:
                                       "localisation fault (180: no check) [deg].", lo=5.0, hi=180.0)
     recovery_samples: int = _p(5, "Consecutive plausible odometry messages needed to leave a fault [1].",
                                lo=1, hi=1000)
-    replan_speed_deviation_mps: float = _p(0.5, "The NMPC starts from the last command's acceleration while "
-                                           "the measured speed is this close to the command [m/s].",
-                                           lo=0.0, hi=20.0)
+    replan_speed_deviation_mps: float = _p(2.0, "The NMPC starts from the last plan's speed and acceleration "
+                                           "while the measured speed is this close to the plan's (else from "
+                                           "the measurement) [m/s].", lo=0.0, hi=20.0)
     state_file: str = _p("", "File where the node keeps the passengers' motion-sickness state, so that a "
                          "restart mid-trip resumes it (empty: not kept) [path].", read_only=True, free_text=True)
     # --- ROS interface of the node (docs/node.md) ---

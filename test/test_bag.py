@@ -278,6 +278,20 @@ def test_ideal_tracking_meets_each_command(road):
     assert v.max_j_mps3 <= 3.0 + 1e-9 and v.max_a_total_mps2 <= 2.94 + 1e-9
 
 
+def test_ideal_tracking_moves_towards_a_command_out_of_reach_at_j_max(road):
+    """
+    A command 0.1 m/s beyond what |j| <= 3 m/s^3 reaches in 0.1 s: the vehicle drives j_max towards it.
+    The clipped linear jerk (+3 to -3 m/s^3) averaged to none and held the acceleration it had.
+    """
+    v = TrackingVehicle(road, s_m=10.0, v_mps=5.0)
+    v.command(v_mps=5.0, horizon_s=0.1, a_mps2=0.0)
+    v.advance(0.1)
+    v.command(v_mps=5.0 + 0.5 * 3.0 * 0.1**2 + 0.1, horizon_s=0.1, a_mps2=0.6)
+    v.advance(0.1)
+    assert v.a_t_mps2 == pytest.approx(3.0 * 0.1) and v.v_mps == pytest.approx(5.0 + 0.5 * 3.0 * 0.1**2)
+    assert v.max_j_mps3 <= 3.0 + 1e-9
+
+
 def test_lag_tracking_follows_a_braking_ramp_a_time_constant_behind(road):
     """
     Commands every 0.1 s along v_ref(t) = 10 - 2 t: a first-order lag settles at the ramp's slope,

@@ -13,12 +13,14 @@ import math
 
 import numpy as np
 import pytest
+from conftest import ROUTES
 
 from ms_speed_planner.config import PlannerConfig
 from ms_speed_planner.core.road import Road
 from ms_speed_planner.core.session import NS, Odometry, PlannerSession
 from ms_speed_planner.core.simulation import simulate_closed_loop
 from ms_speed_planner.interface import ERROR, OK, WARN
+from ms_speed_planner.io.road_files import load_road
 
 pytestmark = pytest.mark.unit
 
@@ -258,6 +260,52 @@ def test_a_lagging_vehicle_leaves_the_launch_comes_to_rest_and_the_run_ends():
     assert res.final_past_end_m >= 0.0
     assert res.max_a_total_mps2 <= CFG.a_max_mps2 * (1 + 1e-3)
     assert res.max_j_mps3 <= CFG.j_max_mps3 + 1e-9
+
+
+@pytest.mark.parametrize("offset_mps, followed", [(0.8, True), (3.0, False)])
+def test_a_vehicle_within_the_replan_deviation_is_planned_from_the_plan(offset_mps, followed):
+    """
+    Two sessions on the same road, one told the speed it was commanded, the other a speed that drifts
+    below it (as a lagging vehicle's).  Within replan_speed_deviation_mps (2 m/s) both plan from the
+    plan's state and command the same; beyond it the second replans from its measurement.
+    """
+    cfg = CFG.replace(replan_speed_deviation_mps=2.0)     # the default
+    exact, lagging = (PlannerSession(cfg, wall_time_limit=False) for _ in range(2))
+    for s in (exact, lagging):
+        s.set_road(straight(), frame_id="map", poses=2)
+    d = Drive(exact, v_mps=15.0)
+    offset, gaps = 0.0, []
+    for _ in range(120):
+        r = d.send()
+        r_lag = lagging.step(Odometry(stamp_ns=d.t_ns, x_m=d.x, y_m=0.0, v_mps=d.v - offset, yaw_rad=0.0,
+                                      frame_id="map"), now_ns=d.t_ns)
+        assert r_lag.accepted and r_lag.mode == "planning", r_lag.message
+        assert (r.command is None) == (r_lag.command is None)
+        if r.command is not None:
+            gaps.append(r.command.v_mps - r_lag.command.v_mps)
+            d.v = r.command.v_mps
+        d.x += d.v * d.period_ns / NS
+        d.t_ns += d.period_ns
+        offset = min(offset + 0.05, offset_mps)
+    if followed:
+        assert max(abs(g) for g in gaps) < 0.05, gaps
+    else:
+        assert gaps[-1] > 0.5 * offset_mps, gaps
+
+
+def test_a_lagging_vehicle_brakes_for_a_hairpin_in_time_and_stops_at_the_end():
+    """
+    tau = 0.2 s through a Furka hairpin.  Planned from its measured speed, the vehicle fell ever further
+    behind the plan's braking: |a| 4.95 m/s^2 in the hairpin and a stop 8.8 m beyond the end.  Planned
+    from the plan while it follows within replan_speed_deviation_mps, it keeps a_max and stops within 0.5 m.
+    """
+    road = load_road(ROUTES / "alps_furka_pass_west.csv").slice(7450.0, 7650.0)
+    cfg = CFG
+    res = simulate_closed_loop(road, cfg, start_v_mps=0.0, time_constant_s=0.2, max_duration_s=120.0)
+    assert res.arrived and 0.0 <= res.final_past_end_m <= 0.6, res.final_past_end_m
+    assert res.max_a_total_mps2 <= cfg.a_max_mps2 * (1 + 1e-3), res.max_a_total_mps2
+    assert res.max_j_mps3 <= cfg.j_max_mps3 + 1e-9
+    assert not [x.message for x in res.results if "did not converge" in x.message]
 
 
 @pytest.mark.slow

@@ -432,6 +432,7 @@ class PlannerSession:
         self._fed_stamp_ns: int | None = None         # last message given to the estimator
         self._next_tick_ns: int | None = None
         self._command: Command | None = None          # last command
+        self._plan_ref: tuple[int, float, float, float] | None = None   # its (due stamp, s, v, a) if planned
         self._stop: TimeProfile | None = None
         self._stop_start_ns = 0
         self._fault: str = ""
@@ -650,17 +651,17 @@ class PlannerSession:
             self.mode = "stopped"
             report.add(OK, "stopped at the end of the path")
             return self._finish(self._make_command(stamp, 0.0, 0.0, "stopped", report, ref=(0.0, 0.0)), report), None
-        a0 = self._start_acceleration(v_meas)
+        v0, a0 = self._start_state(stamp, v_meas)
         if self._stop is not None:
             return self._follow_stop(stamp, report), None
         if remaining <= 0.5 * cfg.v_min_mps * big_t:
-            return self._begin_stop(stamp, v_meas, a0, max(remaining, 0.0), report), None
-        if v_meas < cfg.v_min_mps * (1.0 - V_MIN_TOLERANCE_SHARE):
+            return self._begin_stop(stamp, v0, a0, max(remaining, 0.0), report), None
+        if v0 < cfg.v_min_mps * (1.0 - V_MIN_TOLERANCE_SHARE):
             # from rest the quickest move of d metres peaks at 1.875 d^(2/3) (j_max/60)^(1/3); within three
             # times the d that peaks at v_min, one move to the end (in time: the NMPC needs v >= v_min) is
             # shorter than a launch to v_min, the NMPC and a stop from it
             near = 3.0 * (cfg.v_min_mps / 1.875) ** 1.5 * math.sqrt(60.0 / cfg.j_max_mps3)
-            move = move_to_stop(v_meas, a0, remaining, a_max_mps2=LAUNCH_ACCEL_SHARE * cfg.a_max_mps2,
+            move = move_to_stop(v0, a0, remaining, a_max_mps2=LAUNCH_ACCEL_SHARE * cfg.a_max_mps2,
                                 j_max_mps3=cfg.j_max_mps3, dt_s=min(0.05, big_t)) if remaining <= near else None
             if move is not None:
                 ahead = road.speed_limit(np.linspace(self._s_m, road.length_m, 21))
@@ -669,17 +670,17 @@ class PlannerSession:
                     # the last metres in one move
                     self._stop, self._stop_start_ns = move, stamp
                     report.events.append((OK, f"end of path in {remaining:.2f} m: moving there from "
-                                              f"{v_meas:.2f} m/s and stopping, {move.t_s[-1]:.1f} s"))
+                                              f"{v0:.2f} m/s and stopping, {move.t_s[-1]:.1f} s"))
                     return self._follow_stop(stamp, report), None
             # below v_min the space-domain model cannot plan: a jerk-limited launch to v_min
-            v1, a1 = ramp_state(v_meas, a0, cfg.v_min_mps, big_t, accel_mps2=LAUNCH_ACCEL_SHARE * cfg.a_max_mps2,
+            v1, a1 = ramp_state(v0, a0, cfg.v_min_mps, big_t, accel_mps2=LAUNCH_ACCEL_SHARE * cfg.a_max_mps2,
                                 decel_mps2=cfg.safe_decel_mps2, j_max_mps3=cfg.j_max_mps3)
             self.mode = "planning"
             report.add(OK, "launch to v_min")
-            return self._finish(self._make_command(stamp, v1, a1, "planning", report, ref=(v_meas, a0)),
+            return self._finish(self._make_command(stamp, v1, a1, "planning", report, ref=(v0, a0)),
                                 report), None
         x0 = np.zeros(N_X)
-        x0[IX_V], x0[IX_A] = max(v_meas, cfg.v_min_mps), a0
+        x0[IX_V], x0[IX_A] = max(v0, cfg.v_min_mps), a0
         x0[2:] = self.estimator.state
         solve_config = self.budget.config(self._config_for_solve(), self._s_m, self._msi_state())
         _, _, sol = self._planner.solve(self._s_m, x0, solve_config, v_limit_mps=self.external_limit_mps)
@@ -688,8 +689,8 @@ class PlannerSession:
             s1, v1, a1 = float(sol.s_m[1]), float(sol.v_mps[1]), float(sol.a_t_mps2[1])
         else:
             s1, v1, a1 = plan_state_at(sol, big_t)
-        if final_stop_due(road, self._s_m, v_meas, a0, v_next_mps=v1, a_next_mps2=a1, step_m=s1, config=cfg):
-            return self._begin_stop(stamp, v_meas, a0, remaining, report), None
+        if final_stop_due(road, self._s_m, v0, a0, v_next_mps=v1, a_next_mps2=a1, step_m=s1, config=cfg):
+            return self._begin_stop(stamp, v0, a0, remaining, report), None
         self.mode = "planning"
         if sol.success:
             report.add(OK, "")
@@ -699,8 +700,11 @@ class PlannerSession:
         self._solve_values = {"solver_status": sol.status, "solver_success": bool(sol.success),
                               "fallback": sol.fallback, "solve_time_ms": sol.solve_time_s * 1e3,
                               "iterations": int(sol.iterations)}
-        return self._finish(self._make_command(stamp, v1, a1, "planning", report, ref=(v_meas, a0),
-                                               horizon_s=big_t), report), sol
+        command = self._finish(self._make_command(stamp, v1, a1, "planning", report, ref=(v0, a0),
+                                                  horizon_s=big_t), report)
+        if command.v_mps > STANDSTILL_MPS:
+            self._plan_ref = (stamp + round(big_t * NS), self._s_m + s1, command.v_mps, command.a_mps2)
+        return command, sol
 
     def _config_for_solve(self) -> PlannerConfig:
         """The configuration of a solve: without a wall-time limit unless the session has one."""
@@ -711,15 +715,35 @@ class PlannerSession:
             self._solve_config = (cfg, cfg.replace(solve_timeout_s=NO_WALL_TIME_LIMIT_S))
         return self._solve_config[1]
 
-    def _start_acceleration(self, v_meas: float) -> float:
-        """The NMPC's initial a_t: the last command's while the vehicle follows it, else the estimate."""
+    def _start_state(self, stamp_ns: int, v_meas: float) -> tuple[float, float]:
+        """
+        Return the (v [m/s], a_t [m/s^2]) a tick starts from: the last plan's here while the vehicle follows it.
+
+        Following means a planned command due within half a tick of now and a
+        measured speed within ``replan_speed_deviation_mps`` of the plan's
+        speed at the measured position (the command's, moved along the plan
+        by dv/ds = a/v).  Planning from the plan rather than the measurement
+        keeps the plan going on where it was, as Autoware's smoother starts
+        from its previous output: a vehicle that lags its commands would
+        otherwise restart the braking from its higher speed every tick and
+        fall ever further behind it.  Otherwise the measured speed, with the
+        last command's acceleration while the speed is that close to the
+        command, else the estimated acceleration.
+        """
         cfg = self._config
+        ref = self._plan_ref
+        if ref is not None:
+            due_ns, s1, v1, a1 = ref
+            if abs(stamp_ns - due_ns) / NS <= 0.5 * self.tick_period_s:
+                v_ref = max(v1 + a1 / v1 * (self._s_m - s1), 0.0)
+                if abs(v_meas - v_ref) <= cfg.replan_speed_deviation_mps:
+                    return v_ref, float(np.clip(a1, -cfg.a_max_mps2, cfg.a_max_mps2))
         last = self._command
         if last is not None and abs(v_meas - last.v_mps) <= cfg.replan_speed_deviation_mps:
             a0 = last.a_mps2
         else:
             a0 = self.estimator.a_long_mps2
-        return float(np.clip(a0, -cfg.a_max_mps2, cfg.a_max_mps2))
+        return v_meas, float(np.clip(a0, -cfg.a_max_mps2, cfg.a_max_mps2))
 
     def _begin_stop(self, stamp: int, v: float, a: float, distance: float, report: _Report) -> Command:
         """Start the comfortable final stop from (v, a) over ``distance`` and command its first step."""
@@ -848,6 +872,7 @@ class PlannerSession:
 
     def _finish(self, command: Command, report: _Report) -> Command:
         self._command = command
+        self._plan_ref = None
         return command
 
     # ------------------------------------------------------------------------------ watchdog

@@ -140,9 +140,13 @@ class TrackingVehicle:
         j_b = -12.0 * (v_cmd - v0 - 0.5 * (a0 + a1) * big_t) / big_t**3
         j_a = (a1 - a0) / big_t - 0.5 * j_b * big_t
         lim = self.j_max_mps3
-        j_end = float(np.clip(j_a + j_b * big_t, -lim, lim))
-        j_a = float(np.clip(j_a, -lim, lim))
-        self._j_a, self._j_b = j_a, (j_end - j_a) / big_t
+        j_end = j_a + j_b * big_t
+        if max(abs(j_a), abs(j_end)) <= lim * (1.0 + 1e-9):
+            self._j_a, self._j_b = j_a, j_b
+        else:
+            # out of reach within |j| <= j_max: a constant jerk towards the speed (a clipped linear jerk
+            # from +j_max to -j_max would average to none and leave the vehicle where it is)
+            self._j_a, self._j_b = float(np.clip(2.0 * (v_cmd - v0 - a0 * big_t) / big_t**2, -lim, lim)), 0.0
         # lag model: the reference goes on from where it is, not from the vehicle's speed, so that the
         # vehicle settles a time constant behind the commands (a reference re-anchored at the vehicle's
         # speed would pull it only a fraction of the way each tick)
