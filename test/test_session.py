@@ -249,7 +249,7 @@ def test_a_lagging_vehicle_leaves_the_launch_comes_to_rest_and_the_run_ends():
     below for ever, so the session launched it for the whole road at 1 m/s; and commanded to stop it
     crept on below 1e-6 m/s, so every closed loop with a lag ran to its time limit.  Now it is planned
     from v_min within 2 % of it and held at rest below 1 cm/s.  The planner does not know the lag,
-    which carries the vehicle beyond the end (docs/replay.md).
+    which carries the vehicle a little beyond the end (docs/replay.md).
     """
     road = spiral()
     res = simulate_closed_loop(road, CFG, start_v_mps=0.0, time_constant_s=0.5, max_duration_s=600.0)

@@ -15,8 +15,10 @@ ideal (``time_constant_s = 0``)
     varies linearly over T so that both v and a arrive (a cubic Hermite in
     v).  A command consistent with the vehicle's state (the planner's are: a
     plan's first step has a constant jerk in time) gives a constant jerk, so
-    the vehicle drives the plan.  Past T without a new command the
-    acceleration returns to 0 at j_max (the speed is held).
+    the vehicle drives the plan.  A command that no |j| <= j_max meets is
+    driven with the constant jerk towards its speed, clipped to j_max.  Past
+    T without a new command the acceleration returns to 0 at j_max (the
+    speed is held).
 first-order lag (``time_constant_s > 0``)
     The acceleration demand (v_ref(t) - v) / tau follows a speed reference
     that ramps linearly to the command over T, rate-limited by j_max and
