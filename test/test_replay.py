@@ -151,12 +151,31 @@ def test_closed_loop_equals_the_offline_session_and_keeps_the_bounds(ros_env, tm
     _assert_stopped_at_the_end(e)
 
 
+def _children_cpus() -> list[set[int]]:
+    """CPU affinity of this process's child processes (Linux /proc)."""
+    out = []
+    for pid in (int(p) for p in os.listdir("/proc") if p.isdigit()):
+        try:
+            if int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1]) == os.getpid():
+                out.append(os.sched_getaffinity(pid))
+        except (OSError, ValueError, IndexError):
+            pass
+    return out
+
+
 def test_the_same_bag_replayed_twice_gives_the_same_commands(ros_env, tmp_path):
+    """Once with the node and the loop on CPUs of their own (the default), once free: the same commands."""
     bag = _make(tmp_path / "drive")
-    a = replay(bag=bag, out=tmp_path / "a", closed_loop=True, replay_speed=0.0)
-    b = replay(bag=bag, out=tmp_path / "b", closed_loop=True, replay_speed=0.0)
+    mine = os.sched_getaffinity(0)
+    seen = []
+    a = replay(bag=bag, out=tmp_path / "a", closed_loop=True, replay_speed=0.0,
+               progress=lambda *_: seen.append((os.sched_getaffinity(0), _children_cpus())))
+    b = replay(bag=bag, out=tmp_path / "b", closed_loop=True, replay_speed=0.0, pin_cpus=False)
     ca, cb = _commands(a.out), _commands(b.out)
     assert len(ca) > 50 and ca == cb
+    assert os.sched_getaffinity(0) == mine
+    if len(mine) >= 2:
+        assert seen and all(loop == mine - {max(mine)} and nodes == [{max(mine)}] for loop, nodes in seen), seen
 
 
 def test_motorway_closed_loop_keeps_the_bounds(ros_env, tmp_path):

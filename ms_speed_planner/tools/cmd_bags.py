@@ -155,6 +155,9 @@ def _add_replay_arguments(p) -> None:
                    help="closed loop: first-order lag of the simulated vehicle (default: 0, ideal tracking)")
     p.add_argument("--max-duration-s", type=_positive_seconds, default=None,
                    help="closed loop: give up after this much simulated time (default: 3 x the recording, at least the recording + 300 s)")
+    p.add_argument("--no-pin-cpus", dest="pin_cpus", action="store_false",
+                   help="let the node and the replay's loop share all CPUs (default on Linux with 2 CPUs or "
+                        "more: the node on one of its own)")
     _add_progress_arguments(p)
 
 
@@ -231,7 +234,8 @@ def _run_replay(args: argparse.Namespace, *, bag: Path, out: Path, closed_loop: 
             result = replay(bag=bag, out=out, closed_loop=closed_loop, replay_speed=rate, overrides=overrides,
                             config_path=args.config, path_topic=args.path_topic, odom_topic=args.odom_topic,
                             tracking_time_constant_s=args.tracking_time_constant_s,
-                            max_duration_s=args.max_duration_s, force=args.force, progress=report)
+                            max_duration_s=args.max_duration_s, force=args.force, pin_cpus=args.pin_cpus,
+                            progress=report)
     except KeyboardInterrupt as exc:   # Ctrl-C or SIGTERM
         partial = getattr(exc, "result", None)
         if partial is None:

@@ -49,7 +49,7 @@ from ms_speed_planner.io.messages import NS
 from ms_speed_planner.ros.replay.harness import Harness
 from ms_speed_planner.ros.replay.inputs import load_inputs
 from ms_speed_planner.ros.replay.link import STOP_REQUESTED, Link
-from ms_speed_planner.ros.replay.process import NodeProcess, node_command
+from ms_speed_planner.ros.replay.process import NodeProcess, node_command, split_cpus
 from ms_speed_planner.ros.replay.recorded_qos import input_qos
 
 __all__ = ["REPLAY_OVERRIDES", "ReplayResult", "replay"]
@@ -99,7 +99,7 @@ def replay(*, bag: str | os.PathLike, out: str | os.PathLike, closed_loop: bool 
            speed_limit_topic: str | None = None, road_limits_topic: str | None = None,
            tracking_time_constant_s: float = 0.0, odom_rate_hz: float = 20.0, end_hold_s: float = 2.0,
            max_duration_s: float | None = None, startup_timeout_s: float = 120.0, answer_timeout_s: float = 60.0,
-           node_executable: str | None = None, force: bool = False,
+           node_executable: str | None = None, force: bool = False, pin_cpus: bool = True,
            progress: Callable[[float, float], None] | None = None) -> ReplayResult:
     """
     Replay a recorded drive through the speed_planner node and record the results.
@@ -137,6 +137,9 @@ def replay(*, bag: str | os.PathLike, out: str | os.PathLike, closed_loop: bool 
         Node executable (default: ``speed_planner_node`` next to this Python).
     force : bool
         Replace an existing output.
+    pin_cpus : bool
+        On Linux with two CPUs or more, run the node on a CPU of its own and the replay's loop on the
+        others while it lasts (:func:`~ms_speed_planner.ros.replay.process.split_cpus`).
     progress : callable, optional
         Called as ``progress(simulated_s, expected_total_s)`` about once a second.
 
@@ -189,7 +192,11 @@ def replay(*, bag: str | os.PathLike, out: str | os.PathLike, closed_loop: bool 
     previous_handler = None
     if threading.current_thread() is threading.main_thread():
         previous_handler = signal.signal(signal.SIGINT, _on_sigint)
+    cpus = split_cpus() if pin_cpus else None
+    previous_cpus = os.sched_getaffinity(0) if cpus is not None else None
     try:
+        if cpus is not None:
+            os.sched_setaffinity(0, cpus[0])    # this thread only: the loop
         bag_dir = staged.path
         writer = BagWriter(bag_dir, compress=True)
         for kind, topic in inputs.topics.items():
@@ -198,7 +205,7 @@ def replay(*, bag: str | os.PathLike, out: str | os.PathLike, closed_loop: bool 
             writer.add_topic(iface.RECORDED_PREFIX + odom_topic, iface.ODOMETRY, qos=input_qos("odometry"))
         writer.set_custom_data("ms_speed_planner.replay.input", str(bag_path))
         writer.set_custom_data("ms_speed_planner.replay.mode", "closed_loop" if closed_loop else "open_loop")
-        node = NodeProcess(cmd, bag_dir / LOG_FILE)
+        node = NodeProcess(cmd, bag_dir / LOG_FILE, cpus=cpus[1] if cpus is not None else None)
         link = Link(writer=writer, node=node, input_topics={k: t for k, t in inputs.topics.items()},
                     answer_timeout_s=answer_timeout_s)
         harness = Harness(link=link, writer=writer, inputs=inputs, config=config, closed_loop=closed_loop,
@@ -248,6 +255,8 @@ def replay(*, bag: str | os.PathLike, out: str | os.PathLike, closed_loop: bool 
     finally:
         if previous_handler is not None:
             signal.signal(signal.SIGINT, previous_handler)
+        if previous_cpus is not None:
+            os.sched_setaffinity(0, previous_cpus)
     result = ReplayResult(out=final, summary=summary, plot=final / PLOT_FILE if plot else None,
                           interrupted=interrupted)
     if failure is not None:

@@ -55,6 +55,23 @@ def node_command(*, config_path: Path, overrides: Mapping[str, Any], remaps: Map
     return cmd
 
 
+def split_cpus() -> tuple[set[int], set[int]] | None:
+    """
+    Return (the harness's CPUs, the node's CPU) for a lock-step replay, or None where they cannot be set.
+
+    The node gets the last CPU this process may use and the harness's loop
+    the others, so that neither wakes on the CPU whose caches the other just
+    filled (docs/performance.md, "CPUs of their own").  None on a system
+    without ``os.sched_setaffinity`` (not Linux) or with a single CPU.
+    """
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        return None
+    return set(cpus[:-1]), {cpus[-1]}
+
+
 class NodeProcess:
     """
     The speed_planner node in a child process, its output in a log file.
@@ -65,9 +82,11 @@ class NodeProcess:
         Command line (:func:`node_command`).
     log_path : pathlib.Path
         Where its output goes.
+    cpus : set of int, optional
+        CPUs the node runs on (:func:`split_cpus`); default: those of the harness.
     """
 
-    def __init__(self, cmd: list[str], log_path: Path) -> None:
+    def __init__(self, cmd: list[str], log_path: Path, *, cpus: set[int] | None = None) -> None:
         self.cmd = cmd
         self.log_path = log_path
         env = dict(os.environ)
@@ -82,7 +101,8 @@ class NodeProcess:
         try:
             self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, env=env,
                                          stdin=subprocess.DEVNULL, start_new_session=True,
-                                         preexec_fn=die_with_parent)
+                                         preexec_fn=die_with_parent if cpus is None else
+                                         lambda: (die_with_parent(), os.sched_setaffinity(0, cpus)))
         except OSError as exc:
             self._log.close()
             raise ReplayError(f"cannot start the node ({cmd[0]}): {exc.strerror}") from None
