@@ -292,6 +292,18 @@ def test_ideal_tracking_moves_towards_a_command_out_of_reach_at_j_max(road):
     assert v.max_j_mps3 <= 3.0 + 1e-9
 
 
+def test_ideal_tracking_commanded_to_stop_comes_to_rest():
+    """
+    From 0.1 mm/s, commanded (0, 0): the Hermite meets rest only tangentially, and in floats the speed
+    fell 100-fold a tick without reaching 0, so a closed loop waited for rest until its time limit.
+    """
+    road = Road.from_points(np.array([0.0, 100.0, 200.0]), np.zeros(3), source="<straight>")
+    v = TrackingVehicle(road, s_m=10.0, v_mps=1e-4)
+    v.command(v_mps=0.0, horizon_s=0.1, a_mps2=0.0)
+    v.advance(0.1)
+    assert (v.v_mps, v.a_t_mps2) == (0.0, 0.0)
+
+
 def test_lag_tracking_follows_a_braking_ramp_a_time_constant_behind(road):
     """
     Commands every 0.1 s along v_ref(t) = 10 - 2 t: a first-order lag settles at the ramp's slope,

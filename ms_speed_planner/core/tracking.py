@@ -15,7 +15,8 @@ ideal (``time_constant_s = 0``)
     varies linearly over T so that both v and a arrive (a cubic Hermite in
     v).  A command consistent with the vehicle's state (the planner's are: a
     plan's first step has a constant jerk in time) gives a constant jerk, so
-    the vehicle drives the plan.  A command that no |j| <= j_max meets is
+    the vehicle drives the plan.  Commanded to stop, it is held at rest
+    once below :data:`HOLD_SPEED_MPS`.  A command that no |j| <= j_max meets is
     driven with the constant jerk towards its speed, clipped to j_max.  Past
     T without a new command the acceleration returns to 0 at j_max (the
     speed is held).
@@ -42,7 +43,7 @@ LAG_STEP_S = 0.01
 SAMPLE_STEP_S = 0.01
 """Step at which the driven maxima are sampled [s]."""
 HOLD_SPEED_MPS = 0.01
-"""Lag model: below this speed [m/s], a commanded stop holds the vehicle at rest (its brake)."""
+"""Below this speed [m/s], a commanded stop holds the vehicle at rest (its brake)."""
 
 
 def pose_on_road(road, s_m: float, v_mps: float) -> tuple[float, float, float, float]:
@@ -168,6 +169,10 @@ class TrackingVehicle:
                 else:   # no new command: the acceleration back to 0, the speed held
                     self.j_mps3 = float(np.clip(-self.a_t_mps2 / step, -self.j_max_mps3, self.j_max_mps3))
                 self._ideal_step(step)
+                if self._v_cmd == 0.0 and self.v_mps < HOLD_SPEED_MPS:
+                    # its brake: a stop met only tangentially (v and a both 0 at T) would leave float dust
+                    # that shrinks 100-fold a tick and never reaches rest
+                    self.v_mps, self.a_t_mps2, self.j_mps3 = 0.0, 0.0, 0.0
             else:
                 self._lag_step(step)
             self._since_s += step
