@@ -196,7 +196,7 @@ def replay(*, bag: str | os.PathLike, out: str | os.PathLike, closed_loop: bool 
     previous_cpus = os.sched_getaffinity(0) if cpus is not None else None
     try:
         if cpus is not None:
-            os.sched_setaffinity(0, cpus[0])    # this thread only: the loop
+            os.sched_setaffinity(0, cpus[0])    # this thread (the loop) and the DDS threads it starts
         bag_dir = staged.path
         writer = BagWriter(bag_dir, compress=True)
         for kind, topic in inputs.topics.items():
