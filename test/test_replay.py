@@ -92,7 +92,7 @@ def _commands(out: Path) -> list[tuple[int, float, float]]:
             for _, _, m in msgs]
 
 
-def _offline(bag: Path, overrides: dict | None = None):
+def _offline(bag: Path, overrides: dict | None = None, time_constant_s: float = 0.0):
     """The offline closed loop of the same session, road and start as a closed-loop replay of ``bag``."""
     cfg = load_config(None, {**(overrides or {}), **REPLAY_OVERRIDES})
     path = read_paths(bag)[0]
@@ -101,7 +101,8 @@ def _offline(bag: Path, overrides: dict | None = None):
     first = int(np.flatnonzero(odom.t_ns >= path.t_ns)[0])
     s0, _ = road.project(float(odom.x_m[first]), float(odom.y_m[first]))
     return simulate_closed_loop(road, cfg, start_s_m=s0, start_v_mps=abs(float(odom.v_mps[first])),
-                                start_stamp_ns=int(odom.t_ns[first]), frame_id=path.frame_id)
+                                start_stamp_ns=int(odom.t_ns[first]), frame_id=path.frame_id,
+                                time_constant_s=time_constant_s)
 
 
 def test_open_loop_round_trip_read_back_independently(ros_env, tmp_path):
@@ -149,6 +150,25 @@ def test_closed_loop_equals_the_offline_session_and_keeps_the_bounds(ros_env, tm
     e = s["end_of_road"]
     assert e["final_past_end_m"] == pytest.approx(offline.final_past_end_m, abs=1e-9)
     _assert_stopped_at_the_end(e)
+
+
+def test_a_lagging_vehicle_keeps_the_bounds_through_the_node(ros_env, tmp_path):
+    """
+    tau = 0.2 s on 1 km of Furka hairpins: the node plans from its plan while the vehicle follows within
+    2 m/s.  Planned from the measured speed, the same replay drove |a| up to 16 m/s^2, with 15 solver
+    failures, and stopped 11.6 m beyond the end.  The replay is the offline loop with the same lag.
+    """
+    result = replay(bag=SHORT_BAG, out=tmp_path / "lag", closed_loop=True, replay_speed=0.0,
+                    tracking_time_constant_s=0.2)
+    s = result.summary
+    assert s["complete"] and s["arrived"] and s["node"]["solver_failures"] == 0
+    _assert_within_bounds(s["driven_maxima"])
+    assert 0.0 <= s["end_of_road"]["final_past_end_m"] <= 1.0, s["end_of_road"]
+    offline = _offline(SHORT_BAG, time_constant_s=0.2)
+    want = [(st.command.stamp_ns, st.command.v_mps, st.command.a_mps2) for st in offline.steps if st.command]
+    got = _commands(result.out)
+    assert [g[0] for g in got] == [w[0] for w in want]
+    np.testing.assert_allclose(np.array([g[1:] for g in got]), np.array([w[1:] for w in want]), rtol=0, atol=1e-9)
 
 
 def _children_cpus() -> list[set[int]]:
