@@ -217,6 +217,32 @@ def test_path_replaced_keeps_the_passengers_and_replans(session):
     assert any(x.command is not None and x.mode == "planning" for x in r)
 
 
+def test_a_new_path_is_planned_from_the_measured_speed():
+    """The last plan's positions are on the old path: after a new one, the tick starts from the measurement."""
+    s = PlannerSession(CFG, wall_time_limit=False)
+    s.set_road(straight(), frame_id="map", poses=2)
+    d = Drive(s, v_mps=15.0)
+    d.advance(40)
+    offset = 0.0
+    for _ in range(30):                      # the vehicle drifts 1 m/s below its commands
+        offset = min(offset + 0.05, 1.0)
+        r = d.send(v=d.v - offset)
+        if r.command is not None:
+            d.v = r.command.v_mps
+        d.x += d.v * d.period_ns / NS
+        d.t_ns += d.period_ns
+    assert r.command is None or abs(r.command.v_mps - (d.v - offset)) > 0.8   # still planned from the plan
+    x = np.linspace(-1.0, 3000.0, 5)         # the same line, its arc length 1 m further on
+    s.set_road(Road.from_points(x, np.zeros_like(x), source="<longer>"), frame_id="map", poses=5)
+    while True:
+        r = d.send(v=d.v - offset)
+        if r.command is not None:
+            break
+        d.x += d.v * d.period_ns / NS
+        d.t_ns += d.period_ns
+    assert abs(r.command.v_mps - (d.v - offset)) < 0.3, (r.command.v_mps, d.v - offset)
+
+
 def test_solver_failure_falls_back_and_is_reported():
     s = PlannerSession(CFG.replace(max_iter=0), wall_time_limit=False)
     s.set_road(straight(), frame_id="map")

@@ -366,7 +366,7 @@ class PlannerSession:
 
         The passengers' state is kept (they are the same people); the
         vehicle is projected anew, any final stop is cancelled and the warm
-        start dropped.  The same path again (a planner that republishes it)
+        start dropped, and the next tick plans from the measured speed.  The same path again (a planner that republishes it)
         changes nothing but the frame and pose count: the plan, the warm
         start, the road speed limits and a final stop in progress go on.
         """
@@ -380,6 +380,7 @@ class PlannerSession:
         self._s_m = float(road.project(last.x_m, last.y_m)[0]) if last is not None else None
         self._stop = None
         self._stop_start_ns = 0
+        self._plan_ref = None   # its positions are on the old road
         if self.mode in ("stopping", "stopped", "waiting"):
             self.mode = "waiting" if self._last_sample is None else "planning"
 
