@@ -727,13 +727,14 @@ class PlannerSession:
         keeps the plan going on where it was, as Autoware's smoother starts
         from its previous output: a vehicle that lags its commands would
         otherwise restart the braking from its higher speed every tick and
-        fall ever further behind it.  Otherwise the measured speed, with the
+        fall ever further behind it.  Otherwise, and always in ideal tracking
+        (the vehicle is where the plan put it), the measured speed, with the
         last command's acceleration while the speed is that close to the
         command, else the estimated acceleration.
         """
         cfg = self._config
         ref = self._plan_ref
-        if ref is not None:
+        if ref is not None and not self.ideal_tracking:   # ideal: the vehicle is where the plan put it
             due_ns, s1, v1, a1 = ref
             if abs(stamp_ns - due_ns) / NS <= 0.5 * self.tick_period_s:
                 v_ref = max(v1 + a1 / v1 * (self._s_m - s1), 0.0)
