@@ -4,7 +4,8 @@ The closed loop with a lagging vehicle: where it stops, and the acceleration it 
 Runs :func:`ms_speed_planner.core.simulation.simulate_closed_loop` (the
 replay's configuration: 10 Hz, iterations only) from rest on pieces of the
 Furka, for ideal tracking and for first-order lags. The planner does not
-know the lag (docs/replay.md, "A lagging vehicle").
+know the lag; it plans from its last plan while the vehicle follows within
+``replan_speed_deviation_mps`` (docs/replay.md, "A lagging vehicle").
 
 Usage::
 
