@@ -55,11 +55,11 @@ class Drive:
         check_bounds(self.session, result)
         return result
 
-    def advance(self, n: int = 1, **kw):
-        """n messages at the odometry rate, the vehicle following the commands ideally."""
+    def advance(self, n: int = 1, *, below_mps: float = 0.0, **kw):
+        """n messages at the odometry rate, the vehicle following the commands ideally (reported ``below_mps`` slower)."""
         out = []
         for _ in range(n):
-            r = self.send(**kw)
+            r = self.send(v=self.v - below_mps, **kw) if below_mps else self.send(**kw)
             out.append(r)
             if r.command is not None and "v" not in kw:
                 self.v = r.command.v_mps
@@ -223,24 +223,23 @@ def test_a_new_path_is_planned_from_the_measured_speed():
     s.set_road(straight(), frame_id="map", poses=2)
     d = Drive(s, v_mps=15.0)
     d.advance(40)
-    offset = 0.0
-    for _ in range(30):                      # the vehicle drifts 1 m/s below its commands
-        offset = min(offset + 0.05, 1.0)
-        r = d.send(v=d.v - offset)
-        if r.command is not None:
-            d.v = r.command.v_mps
-        d.x += d.v * d.period_ns / NS
-        d.t_ns += d.period_ns
-    assert r.command is None or abs(r.command.v_mps - (d.v - offset)) > 0.8   # still planned from the plan
+    for k in range(1, 21):                   # the vehicle drifts 1 m/s below its commands
+        d.advance(1, below_mps=0.05 * k)
+
+    def next_tick() -> tuple[float, float]:
+        """The next command's speed, and the speed measured for it."""
+        while True:
+            measured = d.v - 1.0
+            r = d.advance(1, below_mps=1.0)[0]
+            if r.command is not None:
+                return r.command.v_mps, measured
+
+    command, measured = next_tick()
+    assert abs(command - measured) > 0.8     # planned from the plan
     x = np.linspace(-1.0, 3000.0, 5)         # the same line, its arc length 1 m further on
     s.set_road(Road.from_points(x, np.zeros_like(x), source="<longer>"), frame_id="map", poses=5)
-    while True:
-        r = d.send(v=d.v - offset)
-        if r.command is not None:
-            break
-        d.x += d.v * d.period_ns / NS
-        d.t_ns += d.period_ns
-    assert abs(r.command.v_mps - (d.v - offset)) < 0.3, (r.command.v_mps, d.v - offset)
+    command, measured = next_tick()
+    assert abs(command - measured) < 0.3, (command, measured)
 
 
 def test_solver_failure_falls_back_and_is_reported():
