@@ -318,15 +318,19 @@ def test_a_vehicle_within_the_replan_deviation_is_planned_from_the_plan(offset_m
         assert gaps[-1] > 0.5 * offset_mps, gaps
 
 
-def test_a_lagging_vehicle_brakes_for_a_hairpin_in_time_and_stops_at_the_end():
+@pytest.mark.parametrize("odom_rate_hz", [20.0, 12.0])
+def test_a_lagging_vehicle_brakes_for_a_hairpin_in_time_and_stops_at_the_end(odom_rate_hz):
     """
     tau = 0.2 s through a Furka hairpin.  Planned from its measured speed, the vehicle fell ever further
     behind the plan's braking: |a| 4.95 m/s^2 in the hairpin and a stop 8.8 m beyond the end.  Planned
     from the plan while it follows within replan_speed_deviation_mps, it keeps a_max and stops within 0.5 m.
+    At 12 Hz odometry the ticks come 1/15 s after the command was due: with a window of half a tick
+    for that, the session planned from the measurement there, and reached 4.77 m/s^2.
     """
     road = load_road(ROUTES / "alps_furka_pass_west.csv").slice(7450.0, 7650.0)
     cfg = CFG
-    res = simulate_closed_loop(road, cfg, start_v_mps=0.0, time_constant_s=0.2, max_duration_s=120.0)
+    res = simulate_closed_loop(road, cfg, start_v_mps=0.0, time_constant_s=0.2, odom_rate_hz=odom_rate_hz,
+                               max_duration_s=120.0)
     assert res.arrived and 0.0 <= res.final_past_end_m <= 0.6, res.final_past_end_m
     assert res.max_a_total_mps2 <= cfg.a_max_mps2 * (1 + 1e-3), res.max_a_total_mps2
     assert res.max_j_mps3 <= cfg.j_max_mps3 + 1e-9

@@ -720,10 +720,11 @@ class PlannerSession:
         """
         Return the (v [m/s], a_t [m/s^2]) a tick starts from: the last plan's here while the vehicle follows it.
 
-        Following means a planned command due within half a tick of now and a
-        measured speed within ``replan_speed_deviation_mps`` of the plan's
-        speed at the measured position (the command's, moved along the plan
-        by dv/ds = a/v).  Planning from the plan rather than the measurement
+        Following means a planned command due within a tick of now (at
+        rate_hz 10, odometry at 12 Hz ticks every 1/6 s, 1/15 s after the
+        command was due) and a measured speed within
+        ``replan_speed_deviation_mps`` of the plan's speed at the measured
+        position (the command's, moved along the plan by dv/ds = a/v).  Planning from the plan rather than the measurement
         keeps the plan going on where it was, as Autoware's smoother starts
         from its previous output: a vehicle that lags its commands would
         otherwise restart the braking from its higher speed every tick and
@@ -736,7 +737,7 @@ class PlannerSession:
         ref = self._plan_ref
         if ref is not None and not self.ideal_tracking:   # ideal: the vehicle is where the plan put it
             due_ns, s1, v1, a1 = ref
-            if abs(stamp_ns - due_ns) / NS <= 0.5 * self.tick_period_s:
+            if abs(stamp_ns - due_ns) / NS <= self.tick_period_s:
                 v_ref = max(v1 + a1 / v1 * (self._s_m - s1), 0.0)
                 if abs(v_meas - v_ref) <= cfg.replan_speed_deviation_mps:
                     return v_ref, float(np.clip(a1, -cfg.a_max_mps2, cfg.a_max_mps2))
