@@ -366,9 +366,10 @@ class PlannerSession:
 
         The passengers' state is kept (they are the same people); the
         vehicle is projected anew, any final stop is cancelled and the warm
-        start dropped, and the next tick plans from the measured speed.  The same path again (a planner that republishes it)
-        changes nothing but the frame and pose count: the plan, the warm
-        start, the road speed limits and a final stop in progress go on.
+        start dropped, and the next tick plans from the measured speed.  The
+        same path again (a planner that republishes it) changes nothing but
+        the frame and pose count: the plan, the warm start, the road speed
+        limits and a final stop in progress go on.
         """
         if self._base_road is not None and frame_id == self.road_frame and road.same_geometry(self._base_road):
             self.road_frame, self.road_poses = frame_id, int(poses)
@@ -380,7 +381,7 @@ class PlannerSession:
         self._s_m = float(road.project(last.x_m, last.y_m)[0]) if last is not None else None
         self._stop = None
         self._stop_start_ns = 0
-        self._plan_ref = None   # its positions are on the old road
+        self._planned_s_m = None   # a position on the old road
         if self.mode in ("stopping", "stopped", "waiting"):
             self.mode = "waiting" if self._last_sample is None else "planning"
 
@@ -433,7 +434,7 @@ class PlannerSession:
         self._fed_stamp_ns: int | None = None         # last message given to the estimator
         self._next_tick_ns: int | None = None
         self._command: Command | None = None          # last command
-        self._plan_ref: tuple[int, float, float, float] | None = None   # its (due stamp, s, v, a) if planned
+        self._planned_s_m: float | None = None     # where it is due, if the NMPC planned it
         self._stop: TimeProfile | None = None
         self._stop_start_ns = 0
         self._fault: str = ""
@@ -704,7 +705,7 @@ class PlannerSession:
         command = self._finish(self._make_command(stamp, v1, a1, "planning", report, ref=(v0, a0),
                                                   horizon_s=big_t), report)
         if command.v_mps > STANDSTILL_MPS:
-            self._plan_ref = (stamp + round(big_t * NS), self._s_m + s1, command.v_mps, command.a_mps2)
+            self._planned_s_m = self._s_m + s1
         return command, sol
 
     def _config_for_solve(self) -> PlannerConfig:
@@ -724,8 +725,9 @@ class PlannerSession:
         rate_hz 10, odometry at 12 Hz ticks every 1/6 s, 1/15 s after the
         command was due) and a measured speed within
         ``replan_speed_deviation_mps`` of the plan's speed at the measured
-        position (the command's, moved along the plan by dv/ds = a/v).  Planning from the plan rather than the measurement
-        keeps the plan going on where it was, as Autoware's smoother starts
+        position (the command's, moved along the plan by dv/ds = a/v).
+        Planning from the plan rather than the measurement keeps the plan
+        going on where it was, as Autoware's smoother starts
         from its previous output: a vehicle that lags its commands would
         otherwise restart the braking from its higher speed every tick and
         fall ever further behind it.  Otherwise, and always in ideal tracking
@@ -734,14 +736,13 @@ class PlannerSession:
         command, else the estimated acceleration.
         """
         cfg = self._config
-        ref = self._plan_ref
-        if ref is not None and not self.ideal_tracking:   # ideal: the vehicle is where the plan put it
-            due_ns, s1, v1, a1 = ref
-            if abs(stamp_ns - due_ns) / NS <= self.tick_period_s:
-                v_ref = max(v1 + a1 / v1 * (self._s_m - s1), 0.0)
-                if abs(v_meas - v_ref) <= cfg.replan_speed_deviation_mps:
-                    return v_ref, float(np.clip(a1, -cfg.a_max_mps2, cfg.a_max_mps2))
         last = self._command
+        if self._planned_s_m is not None and not self.ideal_tracking:   # ideal: the vehicle is where the plan put it
+            late_s = (stamp_ns - last.stamp_ns) / NS - last.horizon_s
+            if abs(late_s) <= self.tick_period_s:
+                v_ref = max(last.v_mps + last.a_mps2 / last.v_mps * (self._s_m - self._planned_s_m), 0.0)
+                if abs(v_meas - v_ref) <= cfg.replan_speed_deviation_mps:
+                    return v_ref, float(np.clip(last.a_mps2, -cfg.a_max_mps2, cfg.a_max_mps2))
         if last is not None and abs(v_meas - last.v_mps) <= cfg.replan_speed_deviation_mps:
             a0 = last.a_mps2
         else:
@@ -875,7 +876,7 @@ class PlannerSession:
 
     def _finish(self, command: Command, report: _Report) -> Command:
         self._command = command
-        self._plan_ref = None
+        self._planned_s_m = None
         return command
 
     # ------------------------------------------------------------------------------ watchdog

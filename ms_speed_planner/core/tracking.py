@@ -169,9 +169,9 @@ class TrackingVehicle:
                 else:   # no new command: the acceleration back to 0, the speed held
                     self.j_mps3 = float(np.clip(-self.a_t_mps2 / step, -self.j_max_mps3, self.j_max_mps3))
                 self._ideal_step(step)
-                if self._v_cmd == 0.0 and self.v_mps < HOLD_SPEED_MPS:
-                    # its brake: a stop met only tangentially (v and a both 0 at T) would leave float dust
-                    # that shrinks 100-fold a tick and never reaches rest
+                if self._brake_holds():
+                    # a stop met only tangentially (v and a both 0 at T) would leave float dust that shrinks
+                    # 100-fold a tick and never reaches rest
                     self.v_mps, self.a_t_mps2, self.j_mps3 = 0.0, 0.0, 0.0
             else:
                 self._lag_step(step)
@@ -214,6 +214,10 @@ class TrackingVehicle:
         """The largest |a_t| that keeps sqrt(a_t^2 + a_n^2) <= a_max here (a traction-limited actuator)."""
         return math.sqrt(max(self.a_max_mps2**2 - self.a_n_mps2**2, 0.0))
 
+    def _brake_holds(self) -> bool:
+        """Commanded to stop and below :data:`HOLD_SPEED_MPS`: its brake holds it at rest."""
+        return self._v_cmd == 0.0 and self.v_mps < HOLD_SPEED_MPS
+
     def _v_reference(self, since_s: float) -> float:
         """The lag model's speed reference ``since_s`` after the last command [m/s]."""
         frac = min(since_s / self._ramp_s, 1.0) if self._ramp_s > 0.0 else 1.0
@@ -224,8 +228,7 @@ class TrackingVehicle:
         a_des = float(np.clip((v_ref - self.v_mps) / self.time_constant_s, -self.a_max_mps2, self.a_max_mps2))
         j = float(np.clip((a_des - self.a_t_mps2) / dt, -self.j_max_mps3, self.j_max_mps3))
         # the demand decays with v, so a commanded stop would only approach rest, never reach it
-        if (self.v_mps <= 0.0 and self.a_t_mps2 + j * dt <= 0.0 and v_ref <= 0.0) or (
-                self._v_cmd == 0.0 and self.v_mps < HOLD_SPEED_MPS):
+        if (self.v_mps <= 0.0 and self.a_t_mps2 + j * dt <= 0.0 and v_ref <= 0.0) or self._brake_holds():
             self.v_mps, self.a_t_mps2, self.j_mps3 = 0.0, 0.0, 0.0
             return
         self.j_mps3 = j

@@ -98,11 +98,14 @@ class NodeProcess:
         self._log = open(log_path, "wb")
         self._log.write(("$ " + " ".join(cmd) + "\n").encode())
         self._log.flush()
+        def in_child() -> None:
+            die_with_parent()
+            if cpus is not None:
+                os.sched_setaffinity(0, cpus)
+
         try:
             self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, env=env,
-                                         stdin=subprocess.DEVNULL, start_new_session=True,
-                                         preexec_fn=die_with_parent if cpus is None else
-                                         lambda: (die_with_parent(), os.sched_setaffinity(0, cpus)))
+                                         stdin=subprocess.DEVNULL, start_new_session=True, preexec_fn=in_child)
         except OSError as exc:
             self._log.close()
             raise ReplayError(f"cannot start the node ({cmd[0]}): {exc.strerror}") from None
