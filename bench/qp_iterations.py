@@ -46,20 +46,21 @@ def count_iterations() -> list:
     def init_counting(self, *args, **kwargs):
         init(self, *args, **kwargs)
 
-        def counted(evaluate, buf, convexified):
+        def counted(evaluate, buf, convexified, qp):
             def run():
                 evaluate()
                 hnz = self.c_hnz if convexified else self.o_hnz + self.b_reg[0] * self.reg_diag
                 grad = self.c_grad if convexified else self.o_grad
-                self.qp(h=ca.DM(self.Hsp, hnz), g=grad, a=ca.DM(self.Jsp, self.o_jnz), lba=self.lbg - self.o_g,
-                        uba=-self.o_g, lbx=self.b_dlb, ubx=self.b_dub)
+                qp(h=ca.DM(self.Hsp, hnz), g=grad, a=ca.DM(self.Jsp, self.o_jnz), lba=self.lbg - self.o_g,
+                   uba=-self.o_g, lbx=self.b_dlb, ubx=self.b_dub)
                 passed = (buf.ret() == 0 and np.isfinite(self.o_qpres[0]) and self.o_qpres[0] <= rti.QP_TOL
                           and self.o_curv[0] >= 0.0)
-                records.append((int(self.qp.stats()["iter_count"]), bool(passed), convexified))
+                records.append((int(qp.stats()["iter_count"]), bool(passed), convexified))
             return run
 
-        self._step_eval = counted(self._step_eval, self._step_buf, False)
-        self._cstep_eval = counted(self._cstep_eval, self._cstep_buf, True)
+        for (convexified, accurate), (buf, evaluate) in list(self._steps.items()):
+            qp = self.qp_accurate if accurate else self.qp
+            self._steps[convexified, accurate] = (buf, counted(evaluate, buf, convexified, qp))
 
     rti.SqpSolver.__init__ = init_counting
     return records
@@ -71,31 +72,35 @@ def main(argv: list[str] | None = None) -> int:
                         + ", ".join(ROADS))
     parser.add_argument("--hpipm", action="append", default=None,
                         help="HPIPM options as JSON (repeat for an A/B; default: rti.HPIPM_OPTIONS)")
+    parser.add_argument("--accurate-share", action="append", type=float, default=None,
+                        help="rti.ACCURATE_SHARE (repeat for an A/B; inf: never the accurate QP)")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results_qp_iterations.json")
     args = parser.parse_args(argv)
     option_sets = [json.loads(h) for h in args.hpipm] if args.hpipm else [dict(rti.HPIPM_OPTIONS)]
+    shares = args.accurate_share or [rti.ACCURATE_SHARE]
     records = count_iterations()
     cfg = load_config(overrides={"solve_timeout_s": 0.0})
     results = []
     for case in args.cases.split(","):
         name, rate, ticks = case.split(":")
         road = load_road(bs.ROUTES / f"{ROADS[name]}.csv")
-        for options in option_sets:
-            rti.HPIPM_OPTIONS = options
+        for options, share in [(o, a) for o in option_sets for a in shares]:
+            rti.HPIPM_OPTIONS, rti.ACCURATE_SHARE = options, share
             records.clear()
             r = bs.run_loop(road, cfg, "sqp", float(rate), int(ticks), None, 0)
             its = np.array([it for it, _, _ in records])
             out = {"road": ROADS[name], "rate_hz": float(rate), "ticks": r["ticks"], "hpipm": options,
+                   "accurate_share": share, "solve_s": r["solve_ms"]["total"] / 1e3,
                    "qps": int(its.size), "hpipm_iterations": int(its.sum()), "mean": float(its.mean()),
                    "at_iter_max": int(np.sum(its >= options.get("iter_max", 50))),
                    "passed_check": int(sum(p for _, p, _ in records)),
                    "convexified": int(sum(c for _, _, c in records)),
                    "ipopt_took_over": r["solver_used"].get("ipopt", 0), "failures": r["failures"]}
             results.append(out)
-            print(f"{name} {rate} Hz {json.dumps(options)}: {out['ticks']} ticks, {out['qps']} QPs "
+            print(f"{name} {rate} Hz {json.dumps(options)} accurate share {share:g}: {out['ticks']} ticks, {out['qps']} QPs "
                   f"({out['convexified']} convexified, {out['passed_check']} passed), HPIPM iterations "
                   f"{out['hpipm_iterations']} (mean {out['mean']:.1f}, {out['at_iter_max']} at iter_max), IPOPT "
-                  f"took over {out['ipopt_took_over']}, failures {out['failures']}", flush=True)
+                  f"took over {out['ipopt_took_over']}, failures {out['failures']}, solving {out['solve_s']:.1f} s", flush=True)
     args.out.write_text(json.dumps(results, indent=1) + "\n")
     print(f"wrote {args.out}")
     return 0

@@ -52,8 +52,9 @@ def instrument() -> tuple[list, list, dict, Counter]:
     def init_timed(self, *args, **kwargs):
         init(self, *args, **kwargs)
         self._lin_eval = timed(self._lin_eval, "linearisation")
-        self._step_eval = timed(self._step_eval, "qp")
-        self._cstep_eval = timed(self._cstep_eval, "qp_convexified")
+        for (convexified, accurate), (buf, evaluate) in list(self._steps.items()):
+            name = ("qp_convexified" if convexified else "qp") + ("_accurate" if accurate else "")
+            self._steps[convexified, accurate] = (buf, timed(evaluate, name))
         self._merit_eval = timed(self._merit_eval, "line_search")
         convexify = self._convexify
 
@@ -65,12 +66,14 @@ def instrument() -> tuple[list, list, dict, Counter]:
             return r
         self._convexify = convexify_timed
 
+    def qp_calls():
+        return sum(n for name, n in eval_calls.items() if name.startswith("qp"))
+
     def solve_timed(self, **kwargs):
-        qp_before = eval_calls["qp"] + eval_calls["qp_convexified"]
+        qp_before = qp_calls()
         t0 = time.perf_counter()
         res = solve(self, **kwargs)
-        solves.append((time.perf_counter() - t0, res["iterations"], res["ok"],
-                       eval_calls["qp"] + eval_calls["qp_convexified"] - qp_before))
+        solves.append((time.perf_counter() - t0, res["iterations"], res["ok"], qp_calls() - qp_before))
         return res
 
     def ipopt_timed(self, *args, **kwargs):

@@ -10,7 +10,8 @@ from ms_speed_planner.core.cost import stage_weights, weights_from_config
 from ms_speed_planner.core.ocp import IX_A, IX_V, N_X, Limits, SpeedOptimizer
 from ms_speed_planner.core import planner
 from ms_speed_planner.core.planner import HorizonPlanner, limits_from_config
-from ms_speed_planner.core.rti import SqpSolver, TOL_PRIMAL
+from ms_speed_planner.core import rti
+from ms_speed_planner.core.rti import SqpSolver, TOL_PRIMAL, TOL_STATIONARITY
 from ms_speed_planner.core import sickness as ms
 
 pytestmark = pytest.mark.unit
@@ -167,8 +168,8 @@ def test_sqp_gives_up_after_its_qp_calls_and_ipopt_takes_over(furka):
     for budget in (None, 1):
         opt = SpeedOptimizer(horizon_steps=N, solver="sqp")
         sq = opt._sqp
-        step = sq._step_eval
-        sq._step_eval = lambda step=step, budget=budget: (calls.append(budget), step())[1]
+        buf, step = sq._steps[False, False]
+        sq._steps[False, False] = (buf, lambda step=step, budget=budget: (calls.append(budget), step())[1])
         if budget is not None:
             sq.max_qp = budget
         sol = _solve(opt, x0, window, cfg)
@@ -354,6 +355,44 @@ def test_sqp_converges_itself_when_cruising_at_the_speed_bound(routes, monkeypat
     assert late == [], f"IPOPT took over at ticks {late}"
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("accurate_share", [rti.ACCURATE_SHARE, np.inf], ids=["accurate-qp", "never-accurate"])
+def test_sqp_does_not_stall_at_a_feasible_point(routes, monkeypatch, accurate_share):
+    """
+    At a feasible iterate the stationarity falls no lower than the QP's own residual.
+
+    At 2 Hz on the first 7 km of the A1, QPs solved within HPIPM's 50 iterations left the SQP feasible to 1e-13
+    with a stationarity stuck at 1.2e-5 to 5e-5 (the tolerance is 1e-5), and IPOPT took over.  The accurate
+    QP removes those stalls; without it (``inf``) they are back, which shows the test can fail.
+    """
+    road = routes.road("a1_s_firenze_arezzo_chiusi").slice(0.0, 8000.0)
+    cfg = PlannerConfig(solve_timeout_s=0.0, solver="sqp")
+    hp = HorizonPlanner(road, cfg)
+    sq = hp.optimizer._sqp
+    sq.accurate_share = accurate_share
+    stalled = []
+    solve = sq.solve
+
+    def watched(**kwargs):
+        r = solve(**kwargs)
+        if not r["ok"] and sq.o_primal[0] <= TOL_PRIMAL and sq.o_stat[0] <= 10 * TOL_STATIONARITY:
+            stalled.append(float(sq.o_stat[0]))
+        return r
+
+    monkeypatch.setattr(sq, "solve", watched)
+    x = np.zeros(N_X)
+    x[IX_V] = cfg.v_min_mps
+    s = 0.0
+    while s < 7200.0:   # ideal tracking at 2 Hz, as `plan`; the stalls were at 6772 m and 7140 m
+        ds, _, sol = hp.solve(s, x, cfg)
+        assert sol.success, sol.status
+        x, s = sol.states[1].copy(), s + float(ds[0])
+    if accurate_share == rti.ACCURATE_SHARE:
+        assert stalled == []
+    else:
+        assert len(stalled) >= 1
+
+
 def _linearised(furka):
     """
     An SQP solver linearised at the warm start of a Furka hairpin problem, with multipliers.
@@ -421,8 +460,9 @@ def test_convexified_stage_blocks_are_positive_definite(furka):
     # a hairpin with its multipliers: every stage block but the first is indefinite, the reduced Hessian is not
     assert max(exact_min[1:]) < 0.0 and projected == 0
     assert min(convex_min) > 0.0
-    sq._cstep_eval()
-    assert sq._cstep_buf.ret() == 0 and sq.o_qpres[0] <= QP_TOL and sq.o_curv[0] > 0.0
+    buf, evaluate = sq._steps[True, False]
+    evaluate()
+    assert buf.ret() == 0 and sq.o_qpres[0] <= QP_TOL and sq.o_curv[0] > 0.0
 
 
 def test_convexified_qp_gives_the_exact_step_and_multipliers_of_a_convex_qp(furka):
@@ -433,12 +473,14 @@ def test_convexified_qp_gives_the_exact_step_and_multipliers_of_a_convex_qp(furk
     sq = _linearised(furka)
     sq.o_hnz[sq.reg_diag > 0] += 10.0
     sq.b_reg[0] = 0.0
-    sq._step_eval()
-    assert sq._step_buf.ret() == 0 and sq.o_qpres[0] <= QP_TOL
+    exact_buf, exact_step = sq._steps[False, False]
+    exact_step()
+    assert exact_buf.ret() == 0 and sq.o_qpres[0] <= QP_TOL
     d, lam, lam_x = sq.o_d.copy(), sq.o_lam_a.copy(), sq.o_lam_x.copy()
     assert sq._convexify(-np.inf, 1e-6) == 0
-    sq._cstep_eval()
-    assert sq._cstep_buf.ret() == 0 and sq.o_qpres[0] <= QP_TOL
+    buf, evaluate = sq._steps[True, False]
+    evaluate()
+    assert buf.ret() == 0 and sq.o_qpres[0] <= QP_TOL
     assert np.max(np.abs(sq.o_lam_a[sq.rg] - lam[sq.rg])) > 1e-3  # the convexified QP's own multipliers differ
     sq._unconvexify_duals()
     np.testing.assert_allclose(sq.o_d, d, atol=1e-6)

@@ -19,6 +19,8 @@ Each iteration linearises the problem at the current point (exact Hessian of
 the Lagrangian), solves one QP with HPIPM and takes a step on the L1 merit
 function.  When HPIPM fails on that QP or returns a saddle point, the QP is
 convexified stage by stage (:meth:`SqpSolver._convexify`) and solved again.
+At a feasible iterate whose last QP was not solved well below the
+stationarity tolerance, the QP gets more HPIPM iterations (the accurate QP).
 A point is accepted when it satisfies the first-order conditions (primal
 infeasibility and stationarity within :data:`TOL_PRIMAL` and
 :data:`TOL_STATIONARITY`).  Warm-started from the previous plan, one QP per
@@ -85,6 +87,16 @@ REG_WEIGHT = np.ones(N_XS + 2)
 """Weight of the regularisation per stage variable (x, j, sigma); tried: controls only, b scaled down (docs/performance.md)."""
 HPIPM_OPTIONS = {"mode": "speed", "iter_max": 50, "mu0": 1e2, "res_m_max": 1e-6}
 """HPIPM's options: its initial barrier and complementarity tolerance cut its iterations by about a third on passes (docs/performance.md)."""
+HPIPM_ACCURATE_ITER_MAX = 200
+"""
+HPIPM's iteration limit in the accurate QP (its other options are :data:`HPIPM_OPTIONS`).
+
+At a feasible iterate the SQP's stationarity can fall no lower than the QP's
+own KKT residual; 50 HPIPM iterations leave some QPs at 1e-5 to 1e-4, and
+the SQP stalls there (docs/performance.md, "The accurate QP").
+"""
+ACCURATE_SHARE = 0.5
+"""The accurate QP is used at a feasible iterate whose last QP left a residual above this share of :data:`TOL_STATIONARITY`."""
 COMPILE_TIMEOUT_S = 120.0
 
 _compile_lock = threading.Lock()
@@ -194,9 +206,10 @@ class SqpSolver:
     """
     The stage-structured SQP (see the module docstring); one instance per horizon length.
 
-    One SQP iteration is one CasADi function (``step``): the mapped stage
-    functions, the assembly of the QP, the first-order conditions at the
-    current point and the HPIPM solve.  It and the line search's merit
+    One SQP iteration is two CasADi functions: the linearisation (the mapped
+    stage functions and the first-order conditions at the current point) and
+    the step (the assembly of the QP, the HPIPM solve and the check of its
+    solution).  They and the line search's merit
     function run on preallocated numpy buffers (:meth:`casadi.Function.buffer`),
     so no argument is converted between Python and CasADi.
 
@@ -210,6 +223,9 @@ class SqpSolver:
         L1 weight of each node's acceleration-bound slack.
     compile : bool
         Compile the stage functions to C (cached); False runs them in CasADi's VM.
+    hpipm_options : dict, optional
+        HPIPM's options (default :data:`HPIPM_OPTIONS`); the accurate QP takes
+        them with ``iter_max`` :data:`HPIPM_ACCURATE_ITER_MAX`.
 
     Attributes
     ----------
@@ -217,6 +233,10 @@ class SqpSolver:
         QP calls a solve may make (default :data:`SQP_MAX_QP`).
     hessians : tuple
         The QP's Hessians tried in turn (default :data:`QP_HESSIANS`).
+    accurate_share : float
+        At a feasible iterate whose last QP left a KKT residual above this
+        share of :data:`TOL_STATIONARITY`, the next QP is solved by the
+        accurate HPIPM (default :data:`ACCURATE_SHARE`; ``inf``: never).
     """
 
     def __init__(self, n: int, params: ms.SicknessParams, slack_weight: float, *, compile: bool = True,
@@ -315,18 +335,20 @@ class SqpSolver:
         # the regularisation added to the Hessian's nonzeros per unit of reg: REG_WEIGHT on the diagonal
         hrow = np.array(self.Hsp.row())
         self.reg_diag = ((np.array(self.Hsp.get_col()) == hrow) * REG_WEIGHT[self._kind_of(hrow)]).astype(float)
-        opts = {"N": n + 1, "nx": nx + [0], "nu": nu + [0], "ng": ng + [0], "error_on_fail": False,
-                "hpipm": hpipm_options or HPIPM_OPTIONS}
+        hpipm = hpipm_options or HPIPM_OPTIONS
+        opts = {"N": n + 1, "nx": nx + [0], "nu": nu + [0], "ng": ng + [0], "error_on_fail": False, "hpipm": hpipm}
         self.qp = ca.conic("ms_qp", "hpipm", {"h": self.Hsp, "a": self.Jsp}, opts)
+        self.qp_accurate = ca.conic("ms_qp_accurate", "hpipm", {"h": self.Hsp, "a": self.Jsp},
+                                    {**opts, "hpipm": {**hpipm, "iter_max": HPIPM_ACCURATE_ITER_MAX}})
+        self.accurate_share = ACCURATE_SHARE
         self.lbg = np.where(self.eq, 0.0, -np.inf)
         self.ubg = np.zeros(self.ng)
 
-        # --- the step function: evaluation, QP assembly, first-order conditions, QP solve
+        # --- the linearisation (evaluation and first-order conditions), then the QP of a step (_step_function)
         X, jv, sv = ca.MX.sym("X", N_XS, n + 1), ca.MX.sym("j", 1, n + 1), ca.MX.sym("s", 1, n + 1)
         spar = ca.MX.sym("spar", N_STAGE_PAR, n + 1)
         w, amax, psus = ca.MX.sym("w", N_W), ca.MX.sym("a_max"), ca.MX.sym("P")
         lam_g, lam_z = ca.MX.sym("lam_g", self.ng), ca.MX.sym("lam_z", self.nz)
-        dlb, dub, reg = ca.MX.sym("dlb", self.nz), ca.MX.sym("dub", self.nz), ca.MX.sym("reg")
         lam_st = ca.horzcat(ca.reshape(lam_g[self.rg.T.ravel(order="F").tolist()], N_XS, n), ca.MX.zeros(N_XS, 1))
         mu_st = ca.horzcat(ca.MX.zeros(1, 1), lam_g[self.ra.tolist()].T)
         shared = [w, amax, psus]
@@ -337,28 +359,14 @@ class SqpSolver:
         jall = ca.vertcat(ca.vec(jx), ca.vec(ga), -1.0)
         jnz = jall[np.where(jsrc < 0, n_jx + ns * (n + 1), jsrc).tolist()]
         J = ca.MX(self.Jsp, jnz)
-        hnz = ca.vec(hs)[hsrc.tolist()] + reg * ca.DM(self.reg_diag)
-        H = ca.MX(self.Hsp, hnz)
         stat = ca.norm_inf(grad + ca.mtimes(J.T, lam_g) + lam_z)
         eqm = ca.DM(self.eq.astype(float))
         primal = ca.fmax(ca.norm_inf(eqm * g), ca.mmax(ca.fmax((1 - eqm) * g, 0)))
         viol = ca.sum1(ca.fabs(eqm * g)) + ca.sum1(ca.fmax((1 - eqm) * g, 0))
         self._lin = ca.Function("ms_sqp_lin", [X, jv, sv, spar, w, amax, psus, lam_g, lam_z],
                                 [f, g, stat, primal, viol, grad, jnz, ca.vec(hs)[hsrc.tolist()]])
-        # the QP of one step, from the linearisation's nonzeros
-        g_in, grad_in = ca.MX.sym("g", self.ng), ca.MX.sym("grad", self.nz)
-        jnz_in, hnz_in = ca.MX.sym("jnz", self.Jsp.nnz()), ca.MX.sym("hnz", self.Hsp.nnz())
-        J = ca.MX(self.Jsp, jnz_in)
-        H = ca.MX(self.Hsp, hnz_in + reg * ca.DM(self.reg_diag))
-        qp = self.qp(h=H, g=grad_in, a=J, lba=ca.DM(self.lbg) - g_in, uba=-g_in, lbx=dlb, ubx=dub)
-        d, lam_a, lam_x = qp["x"], qp["lam_a"], qp["lam_x"]
-        # check of the QP solution (HPIPM's status is not visible here): KKT residual and linearised feasibility
-        lin = g_in + ca.mtimes(J, d)
-        qp_res = ca.fmax(ca.norm_inf(ca.mtimes(H, d) + grad_in + ca.mtimes(J.T, lam_a) + lam_x),
-                         ca.fmax(ca.norm_inf(eqm * lin), ca.mmax(ca.fmax((1 - eqm) * lin, 0))))
-        curv = ca.bilin(H, d, d)  # < 0: HPIPM returned a saddle point of a non-convex QP
-        self._step = ca.Function("ms_sqp_qp", [g_in, grad_in, jnz_in, hnz_in, dlb, dub, reg],
-                                 [ca.dot(grad_in, d), qp_res, d, lam_a, lam_x, curv])
+        self._step = self._step_function(self.qp, eqm)
+        self._step_accurate = self._step_function(self.qp_accurate, eqm)
         cost_t, xn_t, acc_t = fg.map(n + 1, "serial")(X, jv, sv, spar, *shared)
         g_t = self._constraints(X, xn_t, acc_t)
         self._merit = ca.Function("ms_sqp_merit", [X, jv, sv, spar, w, amax, psus],
@@ -378,14 +386,15 @@ class SqpSolver:
         self._lin_buf, self._lin_eval = self._bind(self._lin, [
             self.b_X, self.b_j, self.b_s, self.b_spar, self.b_w, self.b_amax, self.b_p, self.b_lam_g, self.b_lam_z],
             [self.o_f, self.o_g, self.o_stat, self.o_primal, self.o_viol, self.o_grad, self.o_jnz, self.o_hnz])
-        self._step_buf, self._step_eval = self._bind(self._step, [
-            self.o_g, self.o_grad, self.o_jnz, self.o_hnz, self.b_dlb, self.b_dub, self.b_reg],
-            [self.o_gd, self.o_qpres, self.o_d, self.o_lam_a, self.o_lam_x, self.o_curv])
-        # the convexified QP (:meth:`_convexify`): its Hessian and gradient, the step function bound to them
+        # the QP with the Hessian in o_hnz (+ reg), and the convexified QP (:meth:`_convexify`) with its own
+        # Hessian and gradient; each with HPIPM's usual options and with the accurate ones
         self.c_hnz, self.c_grad, self.c_reg = np.zeros(self.Hsp.nnz()), np.zeros(self.nz), np.zeros(1)
-        self._cstep_buf, self._cstep_eval = self._bind(self._step, [
-            self.o_g, self.c_grad, self.o_jnz, self.c_hnz, self.b_dlb, self.b_dub, self.c_reg],
-            [self.o_gd, self.o_qpres, self.o_d, self.o_lam_a, self.o_lam_x, self.o_curv])
+        step_out = [self.o_gd, self.o_qpres, self.o_d, self.o_lam_a, self.o_lam_x, self.o_curv]
+        exact_in = [self.o_g, self.o_grad, self.o_jnz, self.o_hnz, self.b_dlb, self.b_dub, self.b_reg]
+        convex_in = [self.o_g, self.c_grad, self.o_jnz, self.c_hnz, self.b_dlb, self.b_dub, self.c_reg]
+        self._steps = {(convex, accurate): self._bind(fn, convex_in if convex else exact_in, step_out)
+                       for convex in (False, True)
+                       for accurate, fn in ((False, self._step), (True, self._step_accurate))}
         self._moved = np.zeros((n + 1, N_XS, N_XS))  # curvature moved from stage k's states to stage k-1
         wv = np.arange(N_XS + 1)  # stage variables x, j (the slack has no curvature)
         self._hpos_w = self._hpos[:, wv[:, None], wv[None, :]]  # (n+1, 9, 9), -1: no variable
@@ -405,6 +414,23 @@ class SqpSolver:
         for i, b in enumerate(res):
             buf.set_res(i, memoryview(b))
         return buf, evaluate
+
+    def _step_function(self, conic: ca.Function, eqm: ca.DM) -> ca.Function:
+        """The QP of one step from the linearisation's nonzeros, solved by ``conic``, with the check of its solution."""
+        g_in, grad_in = ca.MX.sym("g", self.ng), ca.MX.sym("grad", self.nz)
+        jnz_in, hnz_in = ca.MX.sym("jnz", self.Jsp.nnz()), ca.MX.sym("hnz", self.Hsp.nnz())
+        dlb, dub, reg = ca.MX.sym("dlb", self.nz), ca.MX.sym("dub", self.nz), ca.MX.sym("reg")
+        J = ca.MX(self.Jsp, jnz_in)
+        H = ca.MX(self.Hsp, hnz_in + reg * ca.DM(self.reg_diag))
+        qp = conic(h=H, g=grad_in, a=J, lba=ca.DM(self.lbg) - g_in, uba=-g_in, lbx=dlb, ubx=dub)
+        d, lam_a, lam_x = qp["x"], qp["lam_a"], qp["lam_x"]
+        # check of the QP solution (HPIPM's status is not visible here): KKT residual and linearised feasibility
+        lin = g_in + ca.mtimes(J, d)
+        qp_res = ca.fmax(ca.norm_inf(ca.mtimes(H, d) + grad_in + ca.mtimes(J.T, lam_a) + lam_x),
+                         ca.fmax(ca.norm_inf(eqm * lin), ca.mmax(ca.fmax((1 - eqm) * lin, 0))))
+        curv = ca.bilin(H, d, d)  # < 0: HPIPM returned a saddle point of a non-convex QP
+        return ca.Function("ms_sqp_qp", [g_in, grad_in, jnz_in, hnz_in, dlb, dub, reg],
+                           [ca.dot(grad_in, d), qp_res, d, lam_a, lam_x, curv])
 
     def _convexify(self, floor: float, delta: float) -> int:
         """
@@ -535,6 +561,7 @@ class SqpSolver:
         level = 0
         status, ok, it = "max_iter", False, 0
         n_qp = 0
+        qp_res = 0.0  # KKT residual of the last QP solution taken
         while True:
             self._write_stages(z, self.b_X, self.b_j, self.b_s)
             self._lin_eval()
@@ -556,6 +583,10 @@ class SqpSolver:
             it += 1
             self.b_dlb[:] = lbz - z
             self.b_dub[:] = ubz - z
+            # at a feasible point the stationarity falls no lower than the last QP's residual: if that was
+            # not well below the target, this QP is solved by the accurate HPIPM
+            accurate = bool(self.o_primal[0] <= TOL_PRIMAL
+                            and qp_res > self.accurate_share * TOL_STATIONARITY)
             # exact Hessian first; while HPIPM fails or returns a saddle point, a convexified or regularised one
             convexified = False
             for i_h, reg in enumerate(self.hessians[level:], start=level):
@@ -564,16 +595,16 @@ class SqpSolver:
                     break
                 if reg is CONVEXIFIED:
                     self._convexify(CONVEX_FLOOR, CONVEX_DELTA)
-                    self._cstep_eval()
-                    ret = self._cstep_buf.ret()
                 else:
                     self.b_reg[0] = reg
-                    self._step_eval()
-                    ret = self._step_buf.ret()
+                buf, evaluate = self._steps[reg is CONVEXIFIED, accurate]
+                evaluate()
+                ret = buf.ret()
                 if (ret == 0 and np.isfinite(self.o_qpres[0]) and self.o_qpres[0] <= QP_TOL
                         and self.o_curv[0] >= 0.0):
                     level = max(i_h - 1, 0)  # the next iteration starts one level lower
                     convexified = reg is CONVEXIFIED
+                    qp_res = float(self.o_qpres[0])
                     break
             else:
                 status = f"QP failed (residual {self.o_qpres[0]:.1e}, SQP iteration {it})"
@@ -617,7 +648,7 @@ class SqpSolver:
                 status = f"line search failed (SQP iteration {it})"
                 break
             if _DEBUG:
-                hessian = "convexified" if convexified else f"reg {self.b_reg[0]}"
+                hessian = ("convexified" if convexified else f"reg {self.b_reg[0]}") + (" accurate" if accurate else "")
                 print(f"     alpha {alpha} nu {nu_pen:.2e} {hessian} |d| {np.max(np.abs(d)):.2e} "
                       f"curv {self.o_curv[0]:.2e} at {int(np.argmax(np.abs(d)))}")
             z = zt
