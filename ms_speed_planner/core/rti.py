@@ -365,8 +365,7 @@ class SqpSolver:
         viol = ca.sum1(ca.fabs(eqm * g)) + ca.sum1(ca.fmax((1 - eqm) * g, 0))
         self._lin = ca.Function("ms_sqp_lin", [X, jv, sv, spar, w, amax, psus, lam_g, lam_z],
                                 [f, g, stat, primal, viol, grad, jnz, ca.vec(hs)[hsrc.tolist()]])
-        self._step = self._step_function(self.qp, eqm)
-        self._step_accurate = self._step_function(self.qp_accurate, eqm)
+        step_fns = {False: self._step_function(self.qp, eqm), True: self._step_function(self.qp_accurate, eqm)}
         cost_t, xn_t, acc_t = fg.map(n + 1, "serial")(X, jv, sv, spar, *shared)
         g_t = self._constraints(X, xn_t, acc_t)
         self._merit = ca.Function("ms_sqp_merit", [X, jv, sv, spar, w, amax, psus],
@@ -393,8 +392,7 @@ class SqpSolver:
         exact_in = [self.o_g, self.o_grad, self.o_jnz, self.o_hnz, self.b_dlb, self.b_dub, self.b_reg]
         convex_in = [self.o_g, self.c_grad, self.o_jnz, self.c_hnz, self.b_dlb, self.b_dub, self.c_reg]
         self._steps = {(convex, accurate): self._bind(fn, convex_in if convex else exact_in, step_out)
-                       for convex in (False, True)
-                       for accurate, fn in ((False, self._step), (True, self._step_accurate))}
+                       for convex in (False, True) for accurate, fn in step_fns.items()}
         self._moved = np.zeros((n + 1, N_XS, N_XS))  # curvature moved from stage k's states to stage k-1
         wv = np.arange(N_XS + 1)  # stage variables x, j (the slack has no curvature)
         self._hpos_w = self._hpos[:, wv[:, None], wv[None, :]]  # (n+1, 9, 9), -1: no variable
