@@ -8,8 +8,7 @@ Closed loop: after the first recorded pose a
 :class:`~ms_speed_planner.core.simulation.ClosedLoop` vehicle follows the
 node's commands and its odometry is what the node sees; the loop is the very
 one :func:`~ms_speed_planner.core.simulation.simulate_closed_loop` runs
-against a session in-process.  The vehicle moves on at the node's first
-answer to its odometry (:meth:`~ms_speed_planner.ros.replay.link.Link.first_answer`).
+against a session in-process.
 """
 
 from __future__ import annotations
@@ -66,7 +65,6 @@ class Harness:
         self.loop: ClosedLoop | None = None
         self.rejected: list[str] = []
         self.odometry_sent = 0
-        self.vehicle_stamps: list[int] = []   # stamps of the vehicle's odometry, in order
         self.first_command_ns: int | None = None
         self.stopped_at_ns: int | None = None
         self.sim_start_ns = self.sim_end_ns = 0
@@ -104,8 +102,6 @@ class Harness:
     # ------------------------------------------------------------------------------ the loop
     def run(self) -> None:
         """Play every input in bag-time order (open loop) or until the vehicle has stopped (closed loop)."""
-        from rclpy.serialization import serialize_message
-
         self.wall_start = time.monotonic()
         msgs = self.inputs.messages
         odoms = self.inputs.of("odometry")
@@ -153,10 +149,14 @@ class Harness:
                 continue
             # the simulated vehicle's odometry
             odom = self.loop.odometry()
-            command, status = self._play_vehicle(t, serialize_message(convert.odometry_to_msg(odom)), odom.stamp_ns)
-            mode = command.mode if command is not None else status.mode
-            self.loop.take(convert.command_from_msg(command) if command is not None else None, mode)
-            if mode == "stopped" and self.loop.vehicle.v_mps == 0.0 and self.stopped_at_ns is None:
+            msg = convert.odometry_to_msg(odom)
+            from rclpy.serialization import serialize_message
+
+            status = self._play("odometry", t, serialize_message(msg), odom.stamp_ns,
+                                topic=self.inputs.topics["odometry"])
+            command = self.link.commands.get(odom.stamp_ns) if status.ticked else None
+            self.loop.take(convert.command_from_msg(command) if command is not None else None, status.mode)
+            if status.mode == "stopped" and self.loop.vehicle.v_mps == 0.0 and self.stopped_at_ns is None:
                 self.stopped_at_ns = t
                 t_end = min(t_end, t + self.end_hold_ns)
             self.loop.advance()
@@ -167,8 +167,6 @@ class Harness:
             if self.progress is not None and time.monotonic() - last_progress > 1.0:
                 last_progress = time.monotonic()
                 self.progress(min((t - odoms[0].t_ns) / NS, span_s), span_s)
-        if self.vehicle_stamps:
-            self.link.drain(self.vehicle_stamps)
         self.sim_end_ns = self.link.clock_ns
         self.wall_end = time.monotonic()
         if self.closed_loop:   # the rest of the recorded drive, for comparison
@@ -204,29 +202,6 @@ class Harness:
         if status.ticked and self.first_command_ns is None:
             self.first_command_ns = t_ns
         return status
-
-    def _play_vehicle(self, t_ns: int, data: bytes, stamp_ns: int) -> tuple[Any | None, Any | None]:
-        """
-        Clock to t, publish the vehicle's odometry, record it; return the node's first answer (command, status).
-
-        The tick's other outputs and, after a command, its status arrive while
-        the vehicle moves on (:meth:`Link.first_answer`); the run ends by
-        awaiting them all.
-        """
-        if t_ns - self.link.clock_ns >= self.period_ns // 2:   # as in _play
-            self.link.publish_clock(t_ns)
-        seen = len(self.link.statuses)
-        topic = self.inputs.topics["odometry"]
-        self.link.publish("odometry", data)
-        self.writer.write(topic, t_ns, data)
-        command, status = self.link.first_answer(stamp_ns, seen)
-        self.odometry_sent += 1
-        self.vehicle_stamps.append(stamp_ns)
-        if status is not None and not status.accepted:
-            self.rejected.append(f"{topic} at {(t_ns - self.inputs.messages[0].t_ns) / NS:.3f} s: {status.message}")
-        if command is not None and self.first_command_ns is None:
-            self.first_command_ns = t_ns
-        return command, status
 
     def _pace(self, t_ns: int) -> None:
         """Spin until simulated time runs at most ``replay_speed`` times the wall clock."""

@@ -8,11 +8,7 @@ arrive.
 Lock-step: the link publishes one input and waits for the node's
 PlannerStatus carrying its stamp; when that status says a command was
 published, it also waits for the command and for the other per-tick outputs
-of that tick.  The closed loop's vehicle waits only for the first answer to
-its odometry, the command or a status without one (:meth:`Link.first_answer`):
-the node publishes the command first and takes no other odometry before it
-has published the rest of the tick, so the vehicle moves on while those
-arrive, and the run ends by awaiting them all (:meth:`Link.drain`).  There are no sleeps: how long the node takes changes how long
+of that tick.  There are no sleeps: how long the node takes changes how long
 the replay takes, never what it records.  Every output is written at the
 stamp of the input it answers (its header stamp, or the tick's for
 std_msgs/Float64), so a bag replayed twice is the same bag.
@@ -252,38 +248,6 @@ class Link:
                       and all(self.counts[t] >= plans for t in PER_PLAN),
                       f"the outputs of the tick at {stamp_ns} ns")
         return msg
-
-    def first_answer(self, stamp_ns: int, seen: int) -> tuple[Any | None, Any | None]:
-        """
-        Wait for the first answer to the odometry of ``stamp_ns``: its command, or its status without one.
-
-        Returns (command, status): the command when the message ticked (its
-        status may still be on its way), else (None, status).  The tick's
-        other outputs are not awaited: the node publishes the command first
-        and takes no odometry before it has published the rest, so the loop
-        can move the vehicle while they arrive (:meth:`drain` awaits them).
-        """
-        def first():
-            command = self.commands.get(stamp_ns)
-            if command is not None:
-                return command, None
-            for i in range(seen, len(self.statuses)):
-                msg = self.statuses[i]
-                if msg.input == "odometry" and time_ns(msg.header.stamp) == stamp_ns:
-                    return (None, msg) if not msg.ticked else None
-            return None
-
-        return self.wait(first, f"the odometry at {stamp_ns} ns (no command or PlannerStatus with its stamp)")
-
-    def drain(self, stamps: list[int]) -> None:
-        """Wait for the status of every input stamped in ``stamps`` and for all the outputs of their ticks."""
-        def done():
-            have = {time_ns(m.header.stamp) for m in self.statuses}
-            plans = self._plans_upto[-1] if self._plans_upto else 0
-            return (all(t in have for t in stamps) and all(self.counts[t] >= len(self.tick_stamps) for t in PER_TICK)
-                    and all(self.counts[t] >= plans for t in PER_PLAN))
-
-        self.wait(done, "the statuses and outputs of the last ticks")
 
     def answer_any(self, kind: str, seen: int) -> Any:
         """Wait for the next status of an unstamped input of ``kind`` (the node dates it on receipt)."""
