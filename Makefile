@@ -13,9 +13,12 @@ MSGS := ms_speed_msgs_py
 MSGS_STAMP := $(VENV)/.$(MSGS)-stamp
 MSGS_SOURCES := $(MSGS)/package.xml $(MSGS)/CMakeLists.txt $(MSGS)/msg $(wildcard $(MSGS)/msg/*.msg)
 MSGS_WORK := $(VENV)/ros_build
-# 3. this package, editable (the $(STAMP) every target depends on)
+# 3. BLASFEO's AVX2 build for HPIPM, from a pinned wheel (ms_speed_planner/tools/blasfeo_setup.py; without
+#    it, or on a CPU without AVX2, HPIPM runs on CasADi's own BLASFEO)
+BLASFEO_STAMP := $(VENV)/.blasfeo-stamp
+# 4. this package, editable (the $(STAMP) every target depends on)
 
-$(STAMP): $(REQS_STAMP) $(MSGS_STAMP) setup.py setup.cfg package.xml
+$(STAMP): $(REQS_STAMP) $(MSGS_STAMP) $(BLASFEO_STAMP) setup.py setup.cfg package.xml
 	$(PIP) --no-deps -e .
 	touch $(STAMP)
 
@@ -51,6 +54,10 @@ $(MSGS_STAMP): $(REQS_STAMP) $(MSGS_SOURCES)
 	cp $$W/build/$(MSGS)/install_manifest.txt $$W/install_manifest.txt && \
 	cd $$V && rm -f setup.* local_setup.* _local_setup_util_*.py && \
 	echo "built $(MSGS) in $$(( $$(date +%s) - start )) s"
+	touch $@
+
+$(BLASFEO_STAMP): $(REQS_STAMP) ms_speed_planner/tools/blasfeo_setup.py
+	$(VENV)/bin/python -m ms_speed_planner.tools.blasfeo_setup --force
 	touch $@
 
 msgs: $(MSGS_STAMP)

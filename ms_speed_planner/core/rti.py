@@ -48,6 +48,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from ms_speed_planner.core import blasfeo
 from ms_speed_planner.core import sickness as ms
 from ms_speed_planner.core.cost import WEIGHT_NAMES, stage_cost
 
@@ -337,6 +338,7 @@ class SqpSolver:
         self.reg_diag = ((np.array(self.Hsp.get_col()) == hrow) * REG_WEIGHT[self._kind_of(hrow)]).astype(float)
         hpipm = hpipm_options or HPIPM_OPTIONS
         opts = {"N": n + 1, "nx": nx + [0], "nu": nu + [0], "ng": ng + [0], "error_on_fail": False, "hpipm": hpipm}
+        blasfeo.select()  # before HPIPM is loaded: it binds to the first BLASFEO in the process
         self.qp = ca.conic("ms_qp", "hpipm", {"h": self.Hsp, "a": self.Jsp}, opts)
         self.qp_accurate = ca.conic("ms_qp_accurate", "hpipm", {"h": self.Hsp, "a": self.Jsp},
                                     {**opts, "hpipm": {**hpipm, "iter_max": HPIPM_ACCURATE_ITER_MAX}})
