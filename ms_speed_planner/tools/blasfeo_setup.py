@@ -8,8 +8,8 @@ wheel and the library are checked against pinned SHA-256 digests. The library's
 soname is then set to the one CasADi's ``libhpipm.so`` needs (``libblasfeo.so.0``),
 with patchelf, and it is written to :data:`ms_speed_planner.core.blasfeo.INSTALLED_PATH`.
 
-BLASFEO is by Gianluca Frison (BSD 2-Clause licence); docs/install.md has the
-attribution. Without the download (no registry, or not x86-64 Linux) the planner
+BLASFEO is by Gianluca Frison (BSD 2-Clause licence); docs/install.md has its
+notice. Without the download (no registry, or not x86-64 Linux) the planner
 runs on CasADi's own BLASFEO, slower and with the same results to rounding, so
 this step warns and exits 0. A digest that does not match is an error (exit 1).
 
