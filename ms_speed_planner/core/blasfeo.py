@@ -6,9 +6,8 @@ AVX, 4x4 kernels). The set-up (``make``, :mod:`ms_speed_planner.tools.blasfeo_se
 installs BLASFEO's AVX2/FMA build from a pinned wheel next to the venv's
 libraries, under the soname that CasADi's ``libhpipm.so`` asks for. Loaded
 into the process before HPIPM is, it is the one the dynamic linker binds HPIPM
-to. The SQP's solves took 18-43 % less time with it (docs/performance.md,
-"BLASFEO for AVX2"). Results agree to rounding, not bit for bit, with CasADi's
-own library.
+to (what it saves: docs/performance.md, "BLASFEO for AVX2"). Results agree to
+rounding, not bit for bit, with CasADi's own library.
 
 The choice is made once per process, before the first HPIPM solver is built
 (:func:`select`), and can be overridden by the environment variable
