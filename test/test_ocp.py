@@ -183,6 +183,30 @@ def test_sqp_gives_up_after_its_qp_calls_and_ipopt_takes_over(furka):
             np.testing.assert_allclose(sol.v_mps, v_sqp, atol=1e-3)
 
 
+@pytest.mark.parametrize("keep_after", [rti.KEEP_FALLBACK_HESSIAN_AFTER, 10**9])
+def test_a_solve_stays_at_the_fallback_hessian_once_the_exact_one_keeps_failing(furka, monkeypatch, keep_after):
+    """With an exact Hessian that always fails (shifted to be indefinite), the exact QP is tried again
+    in every iteration only until it has failed KEEP_FALLBACK_HESSIAN_AFTER times in a row."""
+    monkeypatch.setattr(rti, "KEEP_FALLBACK_HESSIAN_AFTER", keep_after)
+    cfg, x0, window = _hairpin_problem(furka)
+    opt = SpeedOptimizer(horizon_steps=N, solver="sqp")
+    sq = opt._sqp
+    sq.hessians = (-1e3,) + tuple(sq.hessians[1:])
+    sq.max_qp = 12
+    tried = []
+    for convexified in (False, True):
+        buf, step = sq._steps[convexified, False]
+        sq._steps[convexified, False] = (buf, lambda step=step, c=convexified: (
+            tried.append("convexified" if c else float(sq.b_reg[0])), step())[1])
+    _solve(opt, x0, window, cfg)
+    exact = [i for i, t in enumerate(tried) if t == -1e3]
+    assert tried[:4] == [-1e3, "convexified", -1e3, "convexified"]  # the exact QP fails every time
+    if keep_after == 2:
+        assert len(exact) == 2 and len(tried) > 4
+    else:  # the old rule: every iteration starts from the exact Hessian
+        assert tried[::2] == [-1e3] * len(tried[::2])
+
+
 def test_after_the_sqp_ipopt_tries_the_exact_problem_when_the_relaxed_one_fails(furka, monkeypatch):
     """IPOPT after a failed SQP starts with the slack free; when that fails, the exact problem is tried."""
     cfg, x0, window = _hairpin_problem(furka)

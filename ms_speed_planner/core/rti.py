@@ -68,6 +68,10 @@ SQP_MAX_ITER = 6
 """Iterations of one SQP solve before it gives up (the caller then runs IPOPT)."""
 SQP_MAX_QP = 8
 """QP calls of one SQP solve, regularisation retries included, before it gives up (docs/performance.md)."""
+KEEP_FALLBACK_HESSIAN_AFTER = 2
+"""After this many iterations in a row whose exact-Hessian QP failed, a solve stays at the Hessian that
+worked (docs/performance.md, "BLASFEO for AVX2", the sticky Hessian); before, each iteration tries the
+exact one first."""
 CONVEXIFIED = None
 """Marks the convexified Hessian (:meth:`SqpSolver._convexify`) in :data:`QP_HESSIANS`."""
 QP_HESSIANS = (0.0, CONVEXIFIED, 1e-2, 1.0)
@@ -561,6 +565,7 @@ class SqpSolver:
         level = 0
         status, ok, it = "max_iter", False, 0
         n_qp = 0
+        fallbacks = 0  # iterations in a row whose exact-Hessian QP failed
         qp_res = 0.0  # KKT residual of the last QP solution taken
         while True:
             self._write_stages(z, self.b_X, self.b_j, self.b_s)
@@ -602,7 +607,9 @@ class SqpSolver:
                 ret = buf.ret()
                 if (ret == 0 and np.isfinite(self.o_qpres[0]) and self.o_qpres[0] <= QP_TOL
                         and self.o_curv[0] >= 0.0):
-                    level = max(i_h - 1, 0)  # the next iteration starts one level lower
+                    fallbacks = fallbacks + 1 if i_h > 0 else 0
+                    # the next iteration starts one level lower, unless the exact Hessian keeps failing
+                    level = i_h if fallbacks >= KEEP_FALLBACK_HESSIAN_AFTER else max(i_h - 1, 0)
                     convexified = reg is CONVEXIFIED
                     qp_res = float(self.o_qpres[0])
                     break
