@@ -43,6 +43,7 @@ from std_srvs.srv import Trigger
 from ms_speed_msgs_py.msg import PlannedProfile, PlannerStatus, RoadSpeedLimits, SpeedCommand, SpeedLimit
 from ms_speed_planner import interface as iface
 from ms_speed_planner.config import PlannerConfig, parameter_specs
+from ms_speed_planner.core import blasfeo
 from ms_speed_planner.core.session import Command, PlannerSession, TickResult
 from ms_speed_planner.errors import ConfigError, MsSpeedPlannerError, RoadError
 from ms_speed_planner.interface import ERROR, NODE_NAME, OK, WARN
@@ -200,7 +201,8 @@ class SpeedPlannerNode(LifecycleNode):
             if raw is not None:   # a Path taken before: build it for this session
                 self._path_seq += 1
                 self._path_thread.submit(self._adopt_path, raw, self._path_seq, cfg, None)
-        self.get_logger().info("configured: solver built" + ("; building the path taken before" if raw else ""))
+        blas = f" (HPIPM on BLASFEO: {blasfeo.select()})" if cfg.solver == "sqp" else ""
+        self.get_logger().info(f"configured: solver built{blas}" + ("; building the path taken before" if raw else ""))
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
