@@ -18,7 +18,9 @@ slacks are 0 and the solution is the exact one.
 Each iteration linearises the problem at the current point (exact Hessian of
 the Lagrangian), solves one QP with HPIPM and takes a step on the L1 merit
 function.  When HPIPM fails on that QP or returns a saddle point, the QP is
-convexified stage by stage (:meth:`SqpSolver._convexify`) and solved again.
+convexified stage by stage (:meth:`SqpSolver._convexify`) and solved again;
+after :data:`KEEP_FALLBACK_HESSIAN_AFTER` such iterations in a row, the
+solve stays at the Hessian that worked.
 At a feasible iterate whose last QP was not solved well below the
 stationarity tolerance, the QP gets more HPIPM iterations (the accurate QP).
 A point is accepted when it satisfies the first-order conditions (primal
