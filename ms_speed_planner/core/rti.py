@@ -72,8 +72,8 @@ SQP_MAX_QP = 8
 """QP calls of one SQP solve, regularisation retries included, before it gives up (docs/performance.md)."""
 KEEP_FALLBACK_HESSIAN_AFTER = 2
 """After this many iterations in a row whose exact-Hessian QP failed, a solve stays at the Hessian that
-worked (docs/performance.md, "BLASFEO for AVX2", the sticky Hessian); before, each iteration tries the
-exact one first."""
+worked (docs/performance.md, "The sticky Hessian"); until then each iteration tries the exact one
+first."""
 CONVEXIFIED = None
 """Marks the convexified Hessian (:meth:`SqpSolver._convexify`) in :data:`QP_HESSIANS`."""
 QP_HESSIANS = (0.0, CONVEXIFIED, 1e-2, 1.0)
