@@ -193,6 +193,9 @@ def test_a_solve_stays_at_the_fallback_hessian_once_the_exact_one_keeps_failing(
     sq = opt._sqp
     sq.hessians = (-1e3,) + tuple(sq.hessians[1:])
     sq.max_qp = 12
+    # as if every convexification raised an eigenvalue, so that no iteration starts convexified for that
+    convexify = sq._convexify
+    monkeypatch.setattr(sq, "_convexify", lambda *a, **k: max(convexify(*a, **k), 1))
     tried = []
     for convexified in (False, True):
         buf, step = sq._steps[convexified, False]
@@ -205,6 +208,46 @@ def test_a_solve_stays_at_the_fallback_hessian_once_the_exact_one_keeps_failing(
         assert len(exact) == 2 and len(tried) > 4
     else:  # the old rule: every iteration starts from the exact Hessian
         assert tried[::2] == [-1e3] * len(tried[::2])
+
+
+@pytest.mark.parametrize("case", ["convexified first", "a projection", "exact first"])
+def test_while_the_convexification_raises_no_eigenvalue_the_convexified_qp_goes_first(furka, monkeypatch, case):
+    """With the state set (a convexification raised no eigenvalue), every iteration starts from the convexified
+    QP, the exact QP rewritten, and ends where the exact-first rule does; a sweep that projects clears it."""
+    cfg, x0, window = _hairpin_problem(furka)
+    if case == "a projection":
+        monkeypatch.setattr(rti, "CONVEX_FLOOR", 1e6)
+    opt = SpeedOptimizer(horizon_steps=N, solver="sqp")
+    sq = opt._sqp
+    sq.convexified_first = case != "exact first"
+    tried = []
+    for convexified in (False, True):
+        buf, step = sq._steps[convexified, False]
+        sq._steps[convexified, False] = (buf, lambda step=step, c=convexified: (tried.append(c), step())[1])
+    sol = _solve(opt, x0, window, cfg)
+    assert sol.success and sol.solver_used == "sqp", sol.status
+    if case == "convexified first":
+        assert tried and all(tried) and sq.convexified_first
+        exact = SpeedOptimizer(horizon_steps=N, solver="sqp")
+        np.testing.assert_allclose(sol.v_mps, _solve(exact, x0, window, cfg).v_mps, atol=1e-6)
+    else:
+        assert tried[0] is False and not sq.convexified_first
+
+
+def test_compiled_sweep_equals_the_loop_and_gives_way_to_it_for_a_projection(furka):
+    sq = _linearised(furka)
+    out = {}
+    for floor in (rti.CONVEX_FLOOR, 1e6):  # 1e6: jerk curvatures below the floor, blocks projected
+        for compiled in (True, False):
+            sq.c_hnz[:], sq.c_grad[:], sq._moved[:] = 0.0, 0.0, 0.0
+            n = sq._convexify(floor, rti.CONVEX_DELTA, compiled=compiled)
+            out[floor, compiled] = (n, sq.c_hnz.copy(), sq.c_grad.copy(), sq._moved.copy())
+        (n1, h1, g1, m1), (n2, h2, g2, m2) = out[floor, True], out[floor, False]
+        assert n1 == n2 and (n1 == 0) == (floor == rti.CONVEX_FLOOR)
+        np.testing.assert_allclose(h1, h2, rtol=1e-10, atol=1e-10 * np.max(np.abs(h2)))
+        np.testing.assert_allclose(g1, g2, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(m1, m2, rtol=1e-10, atol=1e-10 * np.max(np.abs(m2)))
+    assert not np.allclose(out[1e6, True][1], out[rti.CONVEX_FLOOR, True][1])
 
 
 def test_after_the_sqp_ipopt_tries_the_exact_problem_when_the_relaxed_one_fails(furka, monkeypatch):

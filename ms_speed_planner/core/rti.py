@@ -161,6 +161,30 @@ def stage_functions(params: ms.SicknessParams, slack_weight: float) -> tuple[ca.
     return full, fg
 
 
+def sweep_function(n: int, delta: float) -> ca.Function:
+    """
+    The convexification's backward sweep (:meth:`SqpSolver._convexify`) without its projection, folded over ``n`` stages.
+
+    One step maps (moved, W_k, BA_k, gap_k) to (moved', w_k, kept_k, dgrad_k, pivot_k): the stage block
+    w_k = W_k + BA_k' moved BA_k over (x_k, j_k), its gradient change gap_k' moved BA_k, the jerk's
+    curvature w_k[j, j] (the pivot; a projection is needed where it falls below the floor), the state
+    curvature the stage keeps, S R^-1 S' + delta I, and what moves on, w_k[x, x] - kept_k.  Stages run
+    from n-1 down to 0 as the columns of the stacked inputs.
+    """
+    moved = ca.SX.sym("moved", N_XS, N_XS)
+    w_in = ca.SX.sym("w", N_XS + 1, N_XS + 1)
+    ba = ca.SX.sym("ba", N_XS, N_XS + 1)
+    gap = ca.SX.sym("gap", N_XS)
+    mba = moved @ ba
+    w = w_in + ba.T @ mba
+    pivot = w[N_XS, N_XS]
+    s_ = w[N_XS, :N_XS]
+    kept = s_.T @ (s_ / pivot) + delta * ca.SX.eye(N_XS)
+    step = ca.Function("ms_sweep_step", [moved, w_in, ba, gap],
+                       [w[:N_XS, :N_XS] - kept, w, kept, gap.T @ mba, pivot])
+    return step.mapaccum("ms_sweep", n)
+
+
 def _cache_dir() -> Path:
     base = os.environ.get("MS_SPEED_PLANNER_CACHE") or os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
     return Path(base) / "ms_speed_planner"
@@ -252,9 +276,10 @@ class SqpSolver:
         self.max_qp = SQP_MAX_QP
         self.hessians = QP_HESSIANS
         full, fg = stage_functions(params, slack_weight)
+        sweep = sweep_function(n, CONVEX_DELTA)
         self.backend = "virtual machine"
         if compile:
-            (full, fg), self.backend = compiled_stage_functions([full, fg])
+            (full, fg, sweep), self.backend = compiled_stage_functions([full, fg, sweep])
         ns = N_XS + 2  # stage columns: x, j, sigma
         # variable layout: stage 0 = [j0]; stage k = [x_k, j_k, sigma_k]; stage N = [x_N, sigma_N]
         nx = [0] + [N_XS] * n
@@ -406,6 +431,17 @@ class SqpSolver:
         self._hpos_w = self._hpos[:, wv[:, None], wv[None, :]]  # (n+1, 9, 9), -1: no variable
         self._jpos_w = self._jpos[:, :, wv]  # (n, 8, 9)
         self._col_w = np.where(self.col[:, wv] >= 0, self.col[:, wv], self.nz)  # (n+1, 9); nz: no variable
+        # the compiled sweep's arguments and results, stage by stage from n-1 down to 0 (transposed blocks:
+        # CasADi's column-major stacks)
+        self.s_moved0, self.s_w, self.s_ba, self.s_gap = (np.zeros((N_XS, N_XS)), np.zeros((n, N_XS + 1, N_XS + 1)),
+                                                          np.zeros((n, N_XS + 1, N_XS)), np.zeros((n, N_XS)))
+        self.s_moved, self.s_wout, self.s_kept, self.s_dgrad, self.s_pivot = (
+            np.zeros((n, N_XS, N_XS)), np.zeros((n, N_XS + 1, N_XS + 1)), np.zeros((n, N_XS, N_XS)),
+            np.zeros((n, N_XS + 1)), np.zeros(n))
+        self._sweep_buf, self._sweep_eval = self._bind(
+            sweep, [self.s_moved0, self.s_w, self.s_ba, self.s_gap],
+            [self.s_moved, self.s_wout, self.s_kept, self.s_dgrad, self.s_pivot])
+        self.convexified_first = False  # the last convexification raised no eigenvalue (see solve)
         self.m_X, self.m_j, self.m_s = np.zeros(N_XS * (n + 1)), np.zeros(n + 1), np.zeros(n + 1)
         self.m_f, self.m_v = np.zeros(1), np.zeros(1)
         self._merit_buf, self._merit_eval = self._bind(self._merit, [
@@ -438,7 +474,7 @@ class SqpSolver:
         return ca.Function("ms_sqp_qp", [g_in, grad_in, jnz_in, hnz_in, dlb, dub, reg],
                            [ca.dot(grad_in, d), qp_res, d, lam_a, lam_x, curv])
 
-    def _convexify(self, floor: float, delta: float) -> int:
+    def _convexify(self, floor: float, delta: float, *, compiled: bool = True) -> int:
         """
         Write a convexified QP (Hessian and gradient) into ``c_hnz`` and ``c_grad``; return the blocks projected.
 
@@ -453,10 +489,11 @@ class SqpSolver:
         where the jerk's curvature R falls below ``floor``, the stage block's
         eigenvalues are raised to ``floor`` (the only change to the problem).
         The slacks have no curvature and are left out.  :meth:`_unconvexify_duals`
-        gives the gap multipliers of the original QP back.
+        gives the gap multipliers of the original QP back.  Where no eigenvalue
+        is raised, the sweep runs as one compiled function (:func:`sweep_function`;
+        ``compiled=False`` always runs the loop here).
         """
         n = self.n
-        nzh = self.Hsp.nnz()
         hnz = np.append(self.o_hnz, 0.0)  # position -1 (no variable) reads 0
         w_all = hnz[self._hpos_w]  # (n+1, 9, 9): stage blocks over (x, j)
         ba_all = np.append(self.o_jnz, 0.0)[self._jpos_w]  # (n, 8, 9): d gap_k / d (x_k, j_k)
@@ -467,6 +504,18 @@ class SqpSolver:
         w_all[n, :N_XS, :N_XS] = eye
         self._moved[n] = moved
         projected = 0
+        if compiled and delta == CONVEX_DELTA:  # the compiled sweep (built with it), valid if nothing is projected
+            self.s_moved0[:] = moved.T
+            self.s_w[:] = np.swapaxes(w_all[n - 1::-1], 1, 2)
+            self.s_ba[:] = np.swapaxes(ba_all[::-1], 1, 2)
+            self.s_gap[:] = gap[::-1]
+            self._sweep_eval()
+            if self._sweep_buf.ret() == 0 and np.all(self.s_pivot >= floor):
+                w_all[:n] = np.swapaxes(self.s_wout[::-1], 1, 2)
+                w_all[1:n, :N_XS, :N_XS] = np.swapaxes(self.s_kept[-2::-1], 1, 2)
+                self._moved[1:n] = np.swapaxes(self.s_moved[-2::-1], 1, 2)
+                dgrad[:n] = self.s_dgrad[::-1]
+                return self._write_convexified(w_all, dgrad)
         for k in range(n - 1, -1, -1):
             ba = ba_all[k]
             mba = moved @ ba
@@ -484,13 +533,18 @@ class SqpSolver:
                 moved = w[:N_XS, :N_XS] - kept
                 w[:N_XS, :N_XS] = kept
                 self._moved[k] = moved
-        out = np.zeros(nzh + 1)
+        self._write_convexified(w_all, dgrad)
+        return projected
+
+    def _write_convexified(self, w_all: np.ndarray, dgrad: np.ndarray) -> int:
+        """Write the convexified stage blocks and gradient changes into ``c_hnz`` and ``c_grad``; return 0."""
+        out = np.zeros(self.Hsp.nnz() + 1)
         out[self._hpos_w] = w_all
-        self.c_hnz[:] = out[:nzh]
+        self.c_hnz[:] = out[:-1]
         grad = np.append(self.o_grad, 0.0)
         np.add.at(grad, self._col_w, dgrad)
         self.c_grad[:] = grad[:-1]
-        return projected
+        return 0
 
     def _unconvexify_duals(self) -> None:
         """Turn the convexified QP's gap multipliers (in ``o_lam_a``) into those of the original QP."""
@@ -594,14 +648,24 @@ class SqpSolver:
             # not well below the target, this QP is solved by the accurate HPIPM
             accurate = bool(self.o_primal[0] <= TOL_PRIMAL
                             and qp_res > self.accurate_share * TOL_STATIONARITY)
-            # exact Hessian first; while HPIPM fails or returns a saddle point, a convexified or regularised one
+            # exact Hessian first; while HPIPM fails or returns a saddle point, a convexified or regularised one.
+            # But while the last convexification raised no eigenvalue, the convexified QP first: where it raises
+            # none it is the exact QP rewritten, whose positive definite stage blocks HPIPM solves in fewer
+            # iterations (docs/performance.md, "The convexified QP first where it is exact")
             convexified = False
-            for i_h, reg in enumerate(self.hessians[level:], start=level):
+            start, exact_convexified = level, False
+            if level == 0 and self.convexified_first and CONVEXIFIED in self.hessians:
+                if self._convexify(CONVEX_FLOOR, CONVEX_DELTA) == 0:
+                    start, exact_convexified = self.hessians.index(CONVEXIFIED), True
+                else:
+                    self.convexified_first = False
+            for i_h, reg in enumerate(self.hessians[start:], start=start):
                 n_qp += 1
                 if n_qp > self.max_qp:
                     break
                 if reg is CONVEXIFIED:
-                    self._convexify(CONVEX_FLOOR, CONVEX_DELTA)
+                    if not exact_convexified:
+                        self.convexified_first = self._convexify(CONVEX_FLOOR, CONVEX_DELTA) == 0
                 else:
                     self.b_reg[0] = reg
                 buf, evaluate = self._steps[reg is CONVEXIFIED, accurate]
@@ -609,7 +673,7 @@ class SqpSolver:
                 ret = buf.ret()
                 if (ret == 0 and np.isfinite(self.o_qpres[0]) and self.o_qpres[0] <= QP_TOL
                         and self.o_curv[0] >= 0.0):
-                    fallbacks = fallbacks + 1 if i_h > 0 else 0
+                    fallbacks = fallbacks + 1 if i_h > 0 and not exact_convexified else 0
                     # the next iteration starts one level lower, unless the exact Hessian keeps failing
                     level = i_h if fallbacks >= KEEP_FALLBACK_HESSIAN_AFTER else max(i_h - 1, 0)
                     convexified = reg is CONVEXIFIED
