@@ -20,7 +20,9 @@ the Lagrangian), solves one QP with HPIPM and takes a step on the L1 merit
 function.  When HPIPM fails on that QP or returns a saddle point, the QP is
 convexified stage by stage (:meth:`SqpSolver._convexify`) and solved again;
 after :data:`KEEP_FALLBACK_HESSIAN_AFTER` such iterations in a row, the
-solve stays at the Hessian that worked.
+solve stays at the Hessian that worked.  While the last convexification
+raised no eigenvalue (where the convexified QP is the exact one rewritten),
+the convexified QP goes first.
 At a feasible iterate whose last QP was not solved well below the
 stationarity tolerance, the QP gets more HPIPM iterations (the accurate QP).
 A point is accepted when it satisfies the first-order conditions (primal
