@@ -234,6 +234,15 @@ def test_while_the_convexification_raises_no_eigenvalue_the_convexified_qp_goes_
         assert tried[0] is False and not sq.convexified_first
 
 
+def test_reset_forgets_the_convexified_first_state():
+    """The state is history like the warm start: a reset (the node's warm-up, a new road) clears both, so that
+    a node and an offline loop of the same session start alike (test_replay.py compares them to 1e-9)."""
+    opt = SpeedOptimizer(horizon_steps=N, solver="sqp")
+    opt._sqp.convexified_first = True
+    opt.reset()
+    assert opt._sqp.convexified_first is False
+
+
 def test_compiled_sweep_equals_the_loop_and_gives_way_to_it_for_a_projection(furka):
     sq = _linearised(furka)
     out = {}

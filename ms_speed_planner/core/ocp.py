@@ -298,10 +298,12 @@ class SpeedOptimizer:
 
     # ------------------------------------------------------------------ solve
     def reset(self) -> None:
-        """Forget the warm start and the previous plan (for a new trip)."""
+        """Forget the warm start and the previous plan (for a new trip), and the SQP's history with them."""
         self._warm = None
         self._carry = None
         self._last = None
+        if self._sqp is not None:
+            self._sqp.convexified_first = False
 
     def solve(self, *, x0: np.ndarray, ds_m: np.ndarray, curvature_1pm: np.ndarray, v_max_mps: np.ndarray,
               weights: StageWeights, limits: Limits, susceptibility: float = 0.85,
