@@ -517,7 +517,8 @@ class SqpSolver:
                 w_all[1:n, :N_XS, :N_XS] = np.swapaxes(self.s_kept[-2::-1], 1, 2)
                 self._moved[1:n] = np.swapaxes(self.s_moved[-2::-1], 1, 2)
                 dgrad[:n] = self.s_dgrad[::-1]
-                return self._write_convexified(w_all, dgrad)
+                self._write_convexified(w_all, dgrad)
+                return 0
         for k in range(n - 1, -1, -1):
             ba = ba_all[k]
             mba = moved @ ba
@@ -538,15 +539,14 @@ class SqpSolver:
         self._write_convexified(w_all, dgrad)
         return projected
 
-    def _write_convexified(self, w_all: np.ndarray, dgrad: np.ndarray) -> int:
-        """Write the convexified stage blocks and gradient changes into ``c_hnz`` and ``c_grad``; return 0."""
+    def _write_convexified(self, w_all: np.ndarray, dgrad: np.ndarray) -> None:
+        """Write the convexified stage blocks and gradient changes into ``c_hnz`` and ``c_grad``."""
         out = np.zeros(self.Hsp.nnz() + 1)
         out[self._hpos_w] = w_all
         self.c_hnz[:] = out[:-1]
         grad = np.append(self.o_grad, 0.0)
         np.add.at(grad, self._col_w, dgrad)
         self.c_grad[:] = grad[:-1]
-        return 0
 
     def _unconvexify_duals(self) -> None:
         """Turn the convexified QP's gap multipliers (in ``o_lam_a``) into those of the original QP."""
