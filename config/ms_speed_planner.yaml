@@ -44,4 +44,5 @@
     autostart: true  # read-only
     path_durability: both  # read-only
     odom_reliability: best_effort  # read-only
+    odom_queue_depth: 1  # read-only
     diagnostics_period_s: 1.0  # read-only

@@ -150,6 +150,10 @@ class PlannerConfig:
     odom_reliability: str = _p("best_effort", "QoS reliability of the odometry subscription: best_effort "
                                "(hears reliable and sensor-data publishers) or reliable.", read_only=True,
                                choices=("best_effort", "reliable"))
+    odom_queue_depth: int = _p(1, "Depth of the odometry subscription's queue: 1 keeps only the latest message, "
+                               "so that a slow tick never leaves a backlog; the replay sets a deeper one, "
+                               "because it sends odometry ahead of the next tick without waiting [1].",
+                               lo=1, hi=1000, read_only=True)
     diagnostics_period_s: float = _p(1.0, "Period of the aggregated /diagnostics status [s].", lo=0.1, hi=60.0,
                                      read_only=True)
 

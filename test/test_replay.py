@@ -110,6 +110,7 @@ def test_open_loop_round_trip_read_back_independently(ros_env, tmp_path):
     result = replay(bag=bag, out=tmp_path / "out", replay_speed=0.0)
     s = result.summary
     assert s["complete"] and s["mode"] == "open_loop" and s["replay"]["rejected_inputs"] == []
+    assert s["replay"]["odometry_sent_ahead"] > 0           # not all awaited, and yet nothing is missing:
     msgs = _decode_all(next((tmp_path / "out").glob("*.mcap")))
     odom_in = B.read_odometry(bag)
     assert len(msgs["/odom"]) == len(odom_in) and len(msgs["/path"]) == 1
@@ -141,6 +142,11 @@ def test_closed_loop_equals_the_offline_session_and_keeps_the_bounds(ros_env, tm
     want = [(st.command.stamp_ns, st.command.v_mps, st.command.a_mps2) for st in offline.steps if st.command]
     assert [g[0] for g in got] == [w[0] for w in want]
     np.testing.assert_allclose(np.array([g[1:] for g in got]), np.array([w[1:] for w in want]), rtol=0, atol=1e-9)
+    # half the odometry went ahead of the next tick without waiting; each has its status, as offline
+    assert s["replay"]["odometry_sent_ahead"] >= len(offline.steps) // 3
+    statuses = [(m.header.stamp.sec * NS + m.header.stamp.nanosec, m.mode, m.ticked) for _, _, m in
+                _decode_all(next((tmp_path / "closed").glob("*.mcap")))[iface.STATUS.resolved] if m.input == "odometry"]
+    assert statuses == [(st.odometry.stamp_ns, st.mode, st.command is not None) for st in offline.steps]
     m = s["driven_maxima"]
     print(f"demo closed loop: {s['travel_time_s']:.1f} s, max MSI {s['msi_max_pct']:.3f} %, driven |a| max "
           f"{m['a_total_mps2']:.4f}, |j| max {m['j_mps3']:.4f}; {s['replay']['speed_sim_s_per_wall_s']:.2f} x real "

@@ -104,6 +104,21 @@ def test_waits_for_a_path_then_ticks_at_rate_hz_by_the_stamps():
     assert np.all(np.diff([r.stamp_ns for r in ticks]) == NS // 10)
 
 
+def test_each_result_says_from_which_stamp_the_next_tick_is_due(session):
+    """tick_due_ns, which the replay trusts to send odometry ahead: exact at 50 Hz, and 0 after a watchdog stop."""
+    d = Drive(session, rate_hz=50.0)
+    results = d.advance(60)
+    assert results[0].command is not None
+    for before, r in zip(results, results[1:]):
+        assert before.tick_due_ns > 0
+        assert (r.command is not None) == (r.stamp_ns >= before.tick_due_ns)
+    tick = next(r for r in results[1:] if r.command is not None)
+    assert tick.tick_due_ns == tick.stamp_ns + NS // 10 - NS // 1000   # a period on, less the 1-ms tolerance
+    stop = session.watchdog(d.results[-1].stamp_ns + NS)
+    assert stop is not None and stop.tick_due_ns == 0 and session.tick_due_ns == 0
+    assert d.advance(1)[0].command is not None                          # the next odometry ticks
+
+
 def test_stamps_out_of_order_duplicated_or_from_the_future_are_rejected(session):
     d = Drive(session)
     d.advance(3)

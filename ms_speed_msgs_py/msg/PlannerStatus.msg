@@ -37,3 +37,6 @@ float64 msi_pct
 uint32 path_poses
 # Comfort budget (parameter msi_target_pct > 0): the passengers' MSI predicted at arrival [%]; NaN without one
 float64 predicted_arrival_msi_pct
+# The earliest odometry stamp that makes the next tick [ns]: odometry stamped before it feeds the
+# passengers' estimate and gives no command (0: the next odometry taken ticks, or not known here)
+int64 tick_due_ns

@@ -169,6 +169,9 @@ class TickResult:
         The solve of this tick (empty when there was none).
     events : tuple of (int, str)
         Transitions worth a log line: (level, text).
+    tick_due_ns : int
+        :attr:`PlannerSession.tick_due_ns` after this input [ns]: odometry
+        stamped before it makes no tick (0: the next odometry taken does).
     """
 
     stamp_ns: int
@@ -191,6 +194,7 @@ class TickResult:
     solve_time_ms: float = math.nan
     iterations: int = 0
     events: tuple = ()
+    tick_due_ns: int = 0
     predicted_arrival_msi_pct: float = math.nan  # comfort budget (msi_target_pct > 0): MSI predicted at arrival
 
     @property
@@ -477,7 +481,7 @@ class PlannerSession:
             report.events.append((OK, "odometry is back"))
         if self._check_physics(odom, previous, report):
             self._feed_estimator(odom)
-        due = self._next_tick_ns is None or stamp >= self._next_tick_ns - min(NS // 1000, self._period_ns // 10)
+        due = stamp >= self.tick_due_ns
         if self.road is None:
             report.add(WARN, "waiting for a path: no command")
             self.mode = "waiting"
@@ -500,6 +504,22 @@ class PlannerSession:
         if self.ideal_tracking and command is not None:
             self._next_tick_ns = stamp + int(round(command.horizon_s * NS))
         return self._result(stamp, "odometry", True, report, command=command, plan=plan)
+
+    @property
+    def tick_due_ns(self) -> int:
+        """
+        The earliest odometry stamp that makes the next tick [ns]; 0: the next odometry taken does.
+
+        Ticks fall due ``1 / rate_hz`` apart on the odometry stamps, with a
+        tolerance of a tenth of the period (at most 1 ms) for stamps rounded
+        by their publisher.  Until a tick, a watchdog's safe stop or a reset
+        changes it, an odometry stamped before it feeds the passenger
+        estimator and gives no command: the replay sends such messages
+        without waiting for their answers (docs/replay.md).
+        """
+        if self._next_tick_ns is None:
+            return 0
+        return self._next_tick_ns - min(NS // 1000, self._period_ns // 10)
 
     def _check_stamp(self, odom: Odometry, now_ns: int | None, report: _Report) -> str:
         """Return why the message cannot be taken at all (order, clock, non-finite values), or ''."""
@@ -921,7 +941,7 @@ class PlannerSession:
             plan_s0_m=s if plan is not None else math.nan, s_m=s, lateral_offset_m=self._lateral_m,
             remaining_m=road_len - s, speed_limit_mps=self.speed_limit_at(s) if self.road is not None else
             min(cfg.v_max_mps, self.external_limit_mps or math.inf),
-            msi_pct=self.estimator.msi_pct, events=tuple(report.events),
+            msi_pct=self.estimator.msi_pct, events=tuple(report.events), tick_due_ns=self.tick_due_ns,
             predicted_arrival_msi_pct=self.budget.track(self._s_m, self._msi_state())[1], **(solve or {}))
 
     # ------------------------------------------------------------------------------ passenger state

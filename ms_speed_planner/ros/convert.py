@@ -84,7 +84,8 @@ def status_msg(result: TickResult, *, frame_id: str, path_poses: int, kind: str 
                         speed_limit_mps=float(result.speed_limit_mps),
                         target_speed_mps=result.command.v_mps if result.command is not None else math.nan,
                         msi_pct=float(result.msi_pct), path_poses=int(path_poses),
-                        predicted_arrival_msi_pct=float(result.predicted_arrival_msi_pct))
+                        predicted_arrival_msi_pct=float(result.predicted_arrival_msi_pct),
+                        tick_due_ns=int(result.tick_due_ns))
     msg.header.stamp = time_msg(result.stamp_ns)
     msg.header.frame_id = frame_id
     return msg

@@ -130,7 +130,7 @@ class SpeedPlannerNode(LifecycleNode):
         self._path_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="path-builder")
         self._path_roads = PathRoadBuilder()
         reliable = ReliabilityPolicy.RELIABLE
-        odom_qos = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+        odom_qos = QoSProfile(depth=cfg.odom_queue_depth, history=HistoryPolicy.KEEP_LAST,
                               reliability=reliable if cfg.odom_reliability == "reliable"
                               else ReliabilityPolicy.BEST_EFFORT)
         self.create_subscription(OdometryMsg, iface.ODOM_INPUT.name, self._on_odom, odom_qos)

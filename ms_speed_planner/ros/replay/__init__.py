@@ -57,9 +57,9 @@ __all__ = ["REPLAY_OVERRIDES", "ReplayResult", "replay"]
 SUMMARY_FILE = "summary.json"
 PLOT_FILE = "replay.png"
 LOG_FILE = "node.log"
-REPLAY_OVERRIDES = {"solve_timeout_s": 0.0, "odom_reliability": "reliable"}
-"""What a replay always sets on the node: a solver bounded by iterations (the same result under any load)
-and reliable odometry (lock-step: each message is awaited)."""
+REPLAY_OVERRIDES = {"solve_timeout_s": 0.0, "odom_reliability": "reliable", "odom_queue_depth": 10}
+"""What a replay always sets on the node: a solver bounded by iterations (the same result under any load),
+and reliable odometry with room for the messages the harness sends ahead of the next tick without waiting."""
 
 
 @dataclasses.dataclass(frozen=True)

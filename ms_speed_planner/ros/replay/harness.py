@@ -4,6 +4,10 @@ The lock-step loop of a replay: the bag's inputs (or a vehicle on the node's com
 Simulated time: the harness is the only source of ``/clock``; it moves the
 clock to each input's bag time, publishes the input, and waits for the
 node's answer (:meth:`~ms_speed_planner.ros.replay.link.Link.answer`).
+An odometry message stamped before the node's next tick (the
+``tick_due_ns`` of its last status) cannot give a command, so it is sent
+ahead: the harness goes on without waiting and takes its status, in order,
+with the next answer it waits for.
 Closed loop: after the first recorded pose a
 :class:`~ms_speed_planner.core.simulation.ClosedLoop` vehicle follows the
 node's commands and its odometry is what the node sees; the loop is the very
@@ -13,6 +17,7 @@ against a session in-process.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from typing import Any, Callable
@@ -30,6 +35,16 @@ from ms_speed_planner.ros.path_road import road_from_points
 from ms_speed_planner.ros.replay.inputs import Inputs
 from ms_speed_planner.ros.replay.link import STOP_REQUESTED, Link
 
+
+@dataclasses.dataclass(frozen=True)
+class _Ahead:
+    """An odometry message sent without waiting for its status (internal)."""
+
+    stamp_ns: int
+    seen: int               # statuses received before it was published
+    t_ns: int
+    topic: str
+    vehicle: tuple[int, float] | None   # closed loop: its step in the loop, and the vehicle's speed then
 
 
 class Harness:
@@ -65,6 +80,10 @@ class Harness:
         self.loop: ClosedLoop | None = None
         self.rejected: list[str] = []
         self.odometry_sent = 0
+        self.odometry_sent_ahead = 0
+        self._ahead: list[_Ahead] = []
+        self._tick_due_ns = 0       # from the last status taken: odometry stamped before it makes no tick
+        self._t_end_ns = 0
         self.first_command_ns: int | None = None
         self.stopped_at_ns: int | None = None
         self.sim_start_ns = self.sim_end_ns = 0
@@ -108,9 +127,9 @@ class Harness:
         span_s = (odoms[-1].t_ns - odoms[0].t_ns) / NS
         if self.closed_loop:
             limit = self.max_duration_s if self.max_duration_s is not None else max(3.0 * span_s, span_s + 300.0)
-            t_end = odoms[0].t_ns + int(limit * NS)
+            self._t_end_ns = odoms[0].t_ns + int(limit * NS)
         else:
-            t_end = msgs[-1].t_ns
+            self._t_end_ns = msgs[-1].t_ns
         i = 0
         next_vehicle = None
         road = None
@@ -121,8 +140,11 @@ class Harness:
             t_input = msgs[i].t_ns if i < len(msgs) else None
             pending = [x for x in (t_input, next_vehicle) if x is not None]
             t = min(pending) if pending else None
-            if t is None or t > t_end:
-                break
+            if t is None or t > self._t_end_ns:
+                self._take_ahead()
+                if t is None or t > self._t_end_ns:   # a status taken just now can end the drive
+                    break
+                continue
             self._pace(t)
             if t_input is not None and t_input <= t and (next_vehicle is None or t_input <= next_vehicle):
                 m = msgs[i]
@@ -152,16 +174,19 @@ class Harness:
             msg = convert.odometry_to_msg(odom)
             from rclpy.serialization import serialize_message
 
+            step = (len(self.loop.steps), self.loop.vehicle.v_mps)
             status = self._play("odometry", t, serialize_message(msg), odom.stamp_ns,
-                                topic=self.inputs.topics["odometry"])
-            command = self.link.commands.get(odom.stamp_ns) if status.ticked else None
-            self.loop.take(convert.command_from_msg(command) if command is not None else None, status.mode)
-            if status.mode == "stopped" and self.loop.vehicle.v_mps == 0.0 and self.stopped_at_ns is None:
-                self.stopped_at_ns = t
-                t_end = min(t_end, t + self.end_hold_ns)
+                                topic=self.inputs.topics["odometry"], vehicle=step)
+            if status is None:      # sent ahead: no command can come of it; the mode is filled in later
+                self.loop.take(None, "")
+            else:
+                command = self.link.commands.get(odom.stamp_ns) if status.ticked else None
+                self.loop.take(convert.command_from_msg(command) if command is not None else None, status.mode)
+                self._vehicle_status(status, t, step[1])
             self.loop.advance()
             next_vehicle = self.loop.stamp_ns
-            if self.first_command_ns is None and t - odoms[0].t_ns > 30 * NS + 10 * self.period_ns:
+            if (status is not None and self.first_command_ns is None
+                    and t - odoms[0].t_ns > 30 * NS + 10 * self.period_ns):
                 raise ReplayError(f"the node gave no command within 30 s of simulated time; its status: "
                                   f"{status.mode}: {status.message}")
             if self.progress is not None and time.monotonic() - last_progress > 1.0:
@@ -183,8 +208,26 @@ class Harness:
                                time_constant_s=self.tracking_time_constant_s, frame_id=m.msg.header.frame_id)
         return self.loop.stamp_ns
 
-    def _play(self, kind: str, t_ns: int, data: bytes, stamp_ns: int, *, topic: str) -> Any:
-        """Clock to t, publish the input, record it, and wait for the node's status (and outputs) of it."""
+    def _play(self, kind: str, t_ns: int, data: bytes, stamp_ns: int, *, topic: str,
+              vehicle: tuple[int, float] | None = None) -> Any | None:
+        """
+        Clock to t, publish the input, record it, and wait for the node's status (and outputs) of it.
+
+        Returns the status, or None for an odometry message sent ahead: one
+        stamped before the node's next tick, while the node's queue
+        (``odom_queue_depth``) has room for it and the one awaited after it.
+        """
+        # a vehicle at rest waits for its status: that status can end the drive (_vehicle_status)
+        ahead = (kind == "odometry" and 0 < stamp_ns < self._tick_due_ns
+                 and len(self._ahead) + 2 <= self.config.odom_queue_depth
+                 and (vehicle is None or vehicle[1] != 0.0))
+        # The node takes its topics in no fixed order, so it must have taken every odometry before another
+        # input. And the clock moves on with the messages while some are ahead: they stay far younger than
+        # odom_timeout_s, past which the node would reject them as too old.
+        if kind != "odometry" or (self._ahead and t_ns - self._ahead[0].t_ns
+                                  >= self.config.odom_timeout_s * NS / 2):
+            self._take_ahead()
+            ahead = ahead and 0 < stamp_ns < self._tick_due_ns
         # the clock moves at most every half tick: the node's stamp checks and its watchdog allow far more
         # than that, and each /clock message costs both sides; an unstamped message takes the clock's time
         # as its stamp, so for it the clock always moves
@@ -193,15 +236,45 @@ class Harness:
         seen = len(self.link.statuses)
         self.link.publish(kind, data)
         self.writer.write(topic, t_ns, data)
-        status = self.link.answer(kind, stamp_ns or t_ns, seen) if stamp_ns else \
-            self.link.answer_any(kind, seen)
         if kind == "odometry":
             self.odometry_sent += 1
+        if ahead:
+            self._ahead.append(_Ahead(stamp_ns, seen, t_ns, topic, vehicle))
+            self.odometry_sent_ahead += 1
+            return None
+        status = self.link.answer(kind, stamp_ns or t_ns, seen) if stamp_ns else \
+            self.link.answer_any(kind, seen)
+        self._take_ahead()          # their statuses came before this one
+        self._taken(status, t_ns, topic)
+        return status
+
+    def _take_ahead(self) -> None:
+        """Take the statuses of the odometry sent ahead, in order."""
+        while self._ahead:
+            a = self._ahead.pop(0)
+            status = self.link.answer("odometry", a.stamp_ns, a.seen)
+            if status.ticked:
+                raise ReplayError(f"the node ticked on the odometry stamped {a.stamp_ns} ns, which it had said "
+                                  f"comes before its next tick (due from {self._tick_due_ns} ns); the harness "
+                                  "had not waited for it")
+            self._taken(status, a.t_ns, a.topic)
+            if a.vehicle is not None:
+                index, v_mps = a.vehicle
+                self.loop.steps[index] = dataclasses.replace(self.loop.steps[index], mode=status.mode)
+                self._vehicle_status(status, a.t_ns, v_mps)
+
+    def _taken(self, status: Any, t_ns: int, topic: str) -> None:
+        self._tick_due_ns = int(status.tick_due_ns)
         if not status.accepted:
             self.rejected.append(f"{topic} at {(t_ns - self.inputs.messages[0].t_ns) / NS:.3f} s: {status.message}")
         if status.ticked and self.first_command_ns is None:
             self.first_command_ns = t_ns
-        return status
+
+    def _vehicle_status(self, status: Any, t_ns: int, v_mps: float) -> None:
+        """The drive ends ``end_hold_s`` after the node said stopped with the vehicle at rest."""
+        if status.mode == "stopped" and v_mps == 0.0 and self.stopped_at_ns is None:
+            self.stopped_at_ns = t_ns
+            self._t_end_ns = min(self._t_end_ns, t_ns + self.end_hold_ns)
 
     def _pace(self, t_ns: int) -> None:
         """Spin until simulated time runs at most ``replay_speed`` times the wall clock."""
@@ -220,7 +293,8 @@ class Harness:
                "speed_sim_s_per_wall_s": sim_s / wall if wall > 0 else math.nan,
                "replay_speed_cap": self.replay_speed if (self.replay_speed > 0 and
                                                          math.isfinite(self.replay_speed)) else None,
-               "odometry_sent": self.odometry_sent, "statuses": len(self.link.statuses),
+               "odometry_sent": self.odometry_sent, "odometry_sent_ahead": self.odometry_sent_ahead,
+               "statuses": len(self.link.statuses),
                "commands": len(self.link.commands), "rejected_inputs": self.rejected,
                "non_finite_odometry_in_bag": self.inputs.non_finite}
         if self.loop is not None:
