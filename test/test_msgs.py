@@ -50,7 +50,7 @@ VALUES: dict[str, dict[str, Any]] = {
         "solver_success": True, "fallback": "shifted", "solve_time_ms": 41.25, "iterations": -17,
         "s_m": 1234.5, "lateral_offset_m": -0.75, "remaining_m": float("nan"), "speed_limit_mps": 27.78,
         "target_speed_mps": 12.0, "msi_pct": 3.0625, "path_poses": 4_000_000_000,
-        "predicted_arrival_msi_pct": 7.25},
+        "predicted_arrival_msi_pct": 7.25, "tick_due_ns": 1713_100_000_005},
     "PlannedProfile": {
         "header": _header(7, 8, "map"), "s_m": [0.0, 1.5, 3.0], "t_s": [0.0, 0.25, 0.5],
         "v_mps": [10.0, 10.5, 11.0], "a_t_mps2": [0.5, 0.25, 0.0], "a_n_mps2": [0.1, -0.2, 0.3],
