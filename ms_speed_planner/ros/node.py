@@ -479,21 +479,17 @@ class SpeedPlannerNode(LifecycleNode):
 
     # ---------------------------------------------------------------------------------- outputs
     def _publish_result(self, session: PlannerSession, result: TickResult) -> None:
-        """Publish a result: the command first, then the plan, the simple topics and the status last."""
+        """
+        Publish a result: the command first, then the simple topics, the status, and the plan last.
+
+        The plan's topics come after the status, so that a replay can move
+        its vehicle on while the node builds them (docs/replay.md).
+        """
         frame = session.road_frame
         cfg = self._config
         command = result.command if self._active else None
         if command is not None:
             self._pub_command.publish(convert.command_msg(command, frame))
-        if command is not None and result.plan is not None:
-            self._pub_profile.publish(convert.profile_msg(result, frame_id=frame, cost=cfg.cost))
-            # the Path and the markers are for viewers: built as CDR bytes, and only while someone listens
-            if self._pub_path.get_subscription_count() or self._pub_markers.get_subscription_count():
-                path, markers = convert.plan_path_and_markers(result, session.road, frame_id=frame,
-                                                              v_max_mps=cfg.v_max_mps)
-                self._pub_path.publish(path)
-                self._pub_markers.publish(markers)
-        if command is not None:
             self._pub_speed.publish(Float64(data=command.v_mps))
             self._pub_accel.publish(Float64(data=command.a_mps2))
             self._pub_msi.publish(Float64(data=result.msi_pct))
@@ -502,6 +498,14 @@ class SpeedPlannerNode(LifecycleNode):
             status.ticked = False
             status.mode = "inactive"
         self._pub_status.publish(status)
+        if command is not None and result.plan is not None:
+            self._pub_profile.publish(convert.profile_msg(result, frame_id=frame, cost=cfg.cost))
+            # the Path and the markers are for viewers: built as CDR bytes, and only while someone listens
+            if self._pub_path.get_subscription_count() or self._pub_markers.get_subscription_count():
+                path, markers = convert.plan_path_and_markers(result, session.road, frame_id=frame,
+                                                              v_max_mps=cfg.v_max_mps)
+                self._pub_path.publish(path)
+                self._pub_markers.publish(markers)
         self._window.add(result, ticked=command is not None)
         self._last_result = result
         for level, text in result.events:

@@ -7,9 +7,12 @@ arrive.
 
 Lock-step: the link publishes one input and waits for the node's
 PlannerStatus carrying its stamp; when that status says a command was
-published, it also waits for the command and for the other per-tick outputs
-of that tick.  There are no sleeps: how long the node takes changes how long
-the replay takes, never what it records.  Every output is written at the
+published, it also waits for the command (the node publishes it first).
+The tick's plan outputs, which the node publishes after the status, are
+owed until the next answer, which waits for them too (and :meth:`Link.settle`
+at the end), so the harness moves its vehicle on while the node builds them.
+There are no sleeps: how long the node takes changes how long the replay
+takes, never what it records.  Every output is written at the
 stamp of the input it answers (its header stamp, or the tick's for
 std_msgs/Float64), so a bag replayed twice is the same bag.
 """
@@ -76,6 +79,7 @@ class Link:
         self.tick_stamps: list[int] = []    # stamps of the commands, in order (Float64 outputs follow them)
         self._tick_index: dict[int, int] = {}  # command stamp -> its place in tick_stamps
         self._pending_floats: dict[str, list[tuple[int, bytes]]] = {}
+        self._owed: tuple[int, int, int] | None = None   # (stamp, ticks, plans) the outputs must reach
         self._subs: dict[str, Any] = {}
         self._publishers: dict[str, Any] = {}
         self.clock_ns = 0
@@ -227,10 +231,11 @@ class Link:
 
     def answer(self, kind: str, stamp_ns: int, seen: int) -> Any:
         """
-        Wait for the status of an input (``kind`` and stamp, after the ``seen`` first statuses) and its outputs.
+        Wait for the status of an input (``kind`` and stamp, after the ``seen`` first statuses).
 
-        Returns the PlannerStatus; when it says a command went out, the command
-        and the tick's other outputs have arrived too.
+        Returns the PlannerStatus; when it says a command went out, the
+        command has arrived too, and the tick's other outputs are owed.  The
+        outputs owed by the tick before have arrived.
         """
         def status():
             for i in range(seen, len(self.statuses)):
@@ -240,23 +245,33 @@ class Link:
             return None
 
         upto, msg = self.wait(status, f"the {kind} at {stamp_ns} ns (no PlannerStatus with its stamp)")
+        self.take_owed()
         if msg.ticked:
             self.wait(lambda: stamp_ns in self.commands, f"the command of the odometry at {stamp_ns} ns")
-            ticks = self._tick_index[stamp_ns] + 1
-            plans = self._plans_upto[upto - 1]   # kept as the statuses arrive: no scan of all of them a tick
-            self.wait(lambda: all(self.counts[t] >= ticks for t in PER_TICK)
-                      and all(self.counts[t] >= plans for t in PER_PLAN),
-                      f"the outputs of the tick at {stamp_ns} ns")
+            # kept as the statuses arrive: no scan of all of them a tick
+            self._owed = (stamp_ns, self._tick_index[stamp_ns] + 1, self._plans_upto[upto - 1])
         return msg
 
     def answer_any(self, kind: str, seen: int) -> Any:
         """Wait for the next status of an unstamped input of ``kind`` (the node dates it on receipt)."""
-        return self.wait(lambda: next((m for m in self.statuses[seen:] if m.input == kind), None),
-                         f"the unstamped {kind} (no PlannerStatus for it)")
+        msg = self.wait(lambda: next((m for m in self.statuses[seen:] if m.input == kind), None),
+                        f"the unstamped {kind} (no PlannerStatus for it)")
+        self.take_owed()
+        return msg
+
+    def take_owed(self) -> None:
+        """Wait for the outputs owed by the last tick answered (each per-tick output, and its plan's)."""
+        if self._owed is None:
+            return
+        stamp_ns, ticks, plans = self._owed
+        self.wait(lambda: all(self.counts[t] >= ticks for t in PER_TICK)
+                  and all(self.counts[t] >= plans for t in PER_PLAN), f"the outputs of the tick at {stamp_ns} ns")
+        self._owed = None
 
     # ------------------------------------------------------------------------------ end
     def settle(self, seconds: float = 0.3) -> None:
-        """Spin a little so that the last asynchronous outputs (diagnostics) arrive."""
+        """Wait for the outputs owed, and spin a little so that the last asynchronous ones (diagnostics) arrive."""
+        self.take_owed()
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             self.executor.spin_once(timeout_sec=0.02)
