@@ -189,7 +189,7 @@ def _small_replay_bag(path, *, plans: int = 6):
                 solver_status="Solve_Succeeded", solver_success=True, fallback="none", solve_time_ms=10.0,
                 iterations=5, s_m=float(s[i0]), lateral_offset_m=0.0, remaining_m=float(200.0 - s[i0]),
                 speed_limit_mps=20.0, target_speed_mps=float(v[1]), msi_pct=0.01 * k, path_poses=81,
-                    predicted_arrival_msi_pct=float("nan")))
+                    predicted_arrival_msi_pct=float("nan"), tick_due_ns=t + NS // 10 - NS // 1000))
     return path
 
 
