@@ -215,6 +215,27 @@ def test_missing_topic_and_wrong_type(made, tmp_path):
         B.read_odometry(wrong)
 
 
+
+def test_a_status_of_another_version_is_a_clear_error(tmp_path):
+    """A replay recorded before PlannerStatus had tick_due_ns: its 8 bytes missing, a BagError that says so."""
+    T = M.typestore().types
+    stamp = T["builtin_interfaces/msg/Time"](sec=1, nanosec=0)
+    status = T[iface.PLANNER_STATUS](
+        header=T["std_msgs/msg/Header"](stamp=stamp, frame_id="map"), level=0, input="odometry", accepted=True,
+        ticked=False, mode="planning", message="", solver_status="", solver_success=False, fallback="",
+        solve_time_ms=math.nan, iterations=0, s_m=0.0, lateral_offset_m=0.0, remaining_m=1.0,
+        speed_limit_mps=1.0, target_speed_mps=math.nan, msi_pct=0.0, path_poses=2,
+        predicted_arrival_msi_pct=math.nan, tick_due_ns=0)
+    data = M.serialize(status, iface.PLANNER_STATUS)
+    bag = tmp_path / "old"
+    with B.BagWriter(bag) as w:
+        w.add_topic(iface.STATUS.resolved, iface.PLANNER_STATUS)
+        w.write(iface.STATUS.resolved, 1, data)
+        w.write(iface.STATUS.resolved, 2, data[:-8])
+    with pytest.raises(BagError, match="cannot decode.*another version of ms_speed_planner.*replay its input bag"):
+        A.read_statuses(bag)
+
+
 # --- outputs ----------------------------------------------------------------------------------------
 
 def test_staged_output_is_all_or_nothing(tmp_path):

@@ -136,7 +136,11 @@ def read_statuses(path: str | os.PathLike, *, topic: str = STATUS.resolved) -> l
             raise BagError(f"{path}: topic {topic} has type {have.msgtype}, expected {PLANNER_STATUS}")
         out = []
         for _, _, t, data in bag.messages([topic]):
-            msg = deserialize(data, PLANNER_STATUS, source=f"{path}: {topic}")
+            try:
+                msg = deserialize(data, PLANNER_STATUS, source=f"{path}: {topic}")
+            except BagError as exc:
+                raise BagError(f"{exc}; a replay recorded by another version of ms_speed_planner, whose "
+                               "PlannerStatus had other fields, cannot be read: replay its input bag again") from None
             out.append({"t_ns": int(t), "input": msg.input, "accepted": bool(msg.accepted),
                         "ticked": bool(msg.ticked), "mode": msg.mode, "level": int(msg.level),
                         "message": msg.message, "solver_status": msg.solver_status,
