@@ -44,7 +44,7 @@ class _Ahead:
     seen: int               # statuses received before it was published
     t_ns: int
     topic: str
-    vehicle: tuple[int, float] | None   # closed loop: its step in the loop, and the vehicle's speed then
+    step: int | None        # closed loop: its step in the loop
 
 
 class Harness:
@@ -142,9 +142,7 @@ class Harness:
             t = min(pending) if pending else None
             if t is None or t > self._t_end_ns:
                 self._take_ahead()
-                if t is None or t > self._t_end_ns:   # a status taken just now can end the drive
-                    break
-                continue
+                break
             self._pace(t)
             if t_input is not None and t_input <= t and (next_vehicle is None or t_input <= next_vehicle):
                 m = msgs[i]
@@ -174,15 +172,18 @@ class Harness:
             msg = convert.odometry_to_msg(odom)
             from rclpy.serialization import serialize_message
 
-            step = (len(self.loop.steps), self.loop.vehicle.v_mps)
+            # at rest, its status can end the drive, so it is awaited
+            at_rest = self.loop.vehicle.v_mps == 0.0
             status = self._play("odometry", t, serialize_message(msg), odom.stamp_ns,
-                                topic=self.inputs.topics["odometry"], vehicle=step)
+                                topic=self.inputs.topics["odometry"], step=len(self.loop.steps), at_rest=at_rest)
             if status is None:      # sent ahead: no command can come of it; the mode is filled in later
                 self.loop.take(None, "")
             else:
                 command = self.link.commands.get(odom.stamp_ns) if status.ticked else None
                 self.loop.take(convert.command_from_msg(command) if command is not None else None, status.mode)
-                self._vehicle_status(status, t, step[1])
+                if status.mode == "stopped" and at_rest and self.stopped_at_ns is None:
+                    self.stopped_at_ns = t
+                    self._t_end_ns = min(self._t_end_ns, t + self.end_hold_ns)
             self.loop.advance()
             next_vehicle = self.loop.stamp_ns
             if (status is not None and self.first_command_ns is None
@@ -208,19 +209,18 @@ class Harness:
                                time_constant_s=self.tracking_time_constant_s, frame_id=m.msg.header.frame_id)
         return self.loop.stamp_ns
 
-    def _play(self, kind: str, t_ns: int, data: bytes, stamp_ns: int, *, topic: str,
-              vehicle: tuple[int, float] | None = None) -> Any | None:
+    def _play(self, kind: str, t_ns: int, data: bytes, stamp_ns: int, *, topic: str, step: int | None = None,
+              at_rest: bool = False) -> Any | None:
         """
         Clock to t, publish the input, record it, and wait for the node's status (and outputs) of it.
 
         Returns the status, or None for an odometry message sent ahead: one
         stamped before the node's next tick, while the node's queue
-        (``odom_queue_depth``) has room for it and the one awaited after it.
+        (``odom_queue_depth``) has room for it and the one awaited after it,
+        and not ``at_rest``.  ``step``: its index in the closed loop's steps.
         """
-        # a vehicle at rest waits for its status: that status can end the drive (_vehicle_status)
-        ahead = (kind == "odometry" and 0 < stamp_ns < self._tick_due_ns
-                 and len(self._ahead) + 2 <= self.config.odom_queue_depth
-                 and (vehicle is None or vehicle[1] != 0.0))
+        ahead = (kind == "odometry" and 0 < stamp_ns < self._tick_due_ns and not at_rest
+                 and len(self._ahead) + 2 <= self.config.odom_queue_depth)
         # The node takes its topics in no fixed order, so it must have taken every odometry before another
         # input. And the clock moves on with the messages while some are ahead: they stay far younger than
         # odom_timeout_s, past which the node would reject them as too old.
@@ -239,7 +239,7 @@ class Harness:
         if kind == "odometry":
             self.odometry_sent += 1
         if ahead:
-            self._ahead.append(_Ahead(stamp_ns, seen, t_ns, topic, vehicle))
+            self._ahead.append(_Ahead(stamp_ns, seen, t_ns, topic, step))
             self.odometry_sent_ahead += 1
             return None
         status = self.link.answer(kind, stamp_ns or t_ns, seen) if stamp_ns else \
@@ -258,10 +258,8 @@ class Harness:
                                   f"comes before its next tick (due from {self._tick_due_ns} ns); the harness "
                                   "had not waited for it")
             self._taken(status, a.t_ns, a.topic)
-            if a.vehicle is not None:
-                index, v_mps = a.vehicle
-                self.loop.steps[index] = dataclasses.replace(self.loop.steps[index], mode=status.mode)
-                self._vehicle_status(status, a.t_ns, v_mps)
+            if a.step is not None:
+                self.loop.steps[a.step] = dataclasses.replace(self.loop.steps[a.step], mode=status.mode)
 
     def _taken(self, status: Any, t_ns: int, topic: str) -> None:
         self._tick_due_ns = int(status.tick_due_ns)
@@ -269,12 +267,6 @@ class Harness:
             self.rejected.append(f"{topic} at {(t_ns - self.inputs.messages[0].t_ns) / NS:.3f} s: {status.message}")
         if status.ticked and self.first_command_ns is None:
             self.first_command_ns = t_ns
-
-    def _vehicle_status(self, status: Any, t_ns: int, v_mps: float) -> None:
-        """The drive ends ``end_hold_s`` after the node said stopped with the vehicle at rest."""
-        if status.mode == "stopped" and v_mps == 0.0 and self.stopped_at_ns is None:
-            self.stopped_at_ns = t_ns
-            self._t_end_ns = min(self._t_end_ns, t_ns + self.end_hold_ns)
 
     def _pace(self, t_ns: int) -> None:
         """Spin until simulated time runs at most ``replay_speed`` times the wall clock."""
