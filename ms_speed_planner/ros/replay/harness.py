@@ -219,15 +219,14 @@ class Harness:
         (``odom_queue_depth``) has room for it and the one awaited after it,
         and not ``at_rest``.  ``step``: its index in the closed loop's steps.
         """
-        ahead = (kind == "odometry" and 0 < stamp_ns < self._tick_due_ns and not at_rest
-                 and len(self._ahead) + 2 <= self.config.odom_queue_depth)
         # The node takes its topics in no fixed order, so it must have taken every odometry before another
         # input. And the clock moves on with the messages while some are ahead: they stay far younger than
         # odom_timeout_s, past which the node would reject them as too old.
         if kind != "odometry" or (self._ahead and t_ns - self._ahead[0].t_ns
                                   >= self.config.odom_timeout_s * NS / 2):
             self._take_ahead()
-            ahead = ahead and 0 < stamp_ns < self._tick_due_ns
+        ahead = (kind == "odometry" and 0 < stamp_ns < self._tick_due_ns and not at_rest
+                 and len(self._ahead) + 2 <= self.config.odom_queue_depth)
         # the clock moves at most every half tick: the node's stamp checks and its watchdog allow far more
         # than that, and each /clock message costs both sides; an unstamped message takes the clock's time
         # as its stamp, so for it the clock always moves
