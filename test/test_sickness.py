@@ -160,3 +160,23 @@ def test_passenger_estimator_matches_the_simulator_on_odometry_samples():
     ref = sickness.simulate(t, a_long, a_lat)
     assert est.msi_pct == pytest.approx(ref.msi_pct[-1], rel=1e-9)
     assert est.msi_pct > 1.0
+
+
+def test_the_single_matrix_exponential_equals_scipys_bit_for_bit_and_the_closed_form():
+    from scipy.linalg import expm
+
+    rng = np.random.default_rng(3)
+    params = sickness.SicknessParams()
+    matrices = [rng.normal(size=(4, 4)) * scale for scale in (1e-3, 0.3, 3.0, 30.0)]
+    for a, b in (sickness.band_pass_matrices(params.tau_s, params.stiffness_1ps),
+                 sickness.integrator_matrices(params.mu_s)):
+        for dt in (0.02, 0.1, 0.5123, 7.0):  # the estimator's augmented first-order-hold matrix
+            m = np.zeros((4, 4))
+            m[:2, :2], m[:2, 2], m[2, 3] = a * dt, b * dt, 1.0
+            matrices.append(m)
+    matrices += [np.triu(rng.normal(size=(4, 4))), np.diag([1.0, -2.0, 0.5])]  # scipy's own branches
+    for m in matrices:
+        assert np.array_equal(sickness._expm(m), expm(m))
+    t = 0.7
+    rotation = sickness._expm(np.array([[0.0, -t], [t, 0.0]]))
+    np.testing.assert_allclose(rotation, [[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]], rtol=0, atol=1e-15)

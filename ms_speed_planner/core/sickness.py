@@ -30,8 +30,13 @@ import math
 from functools import lru_cache
 
 import numpy as np
-from scipy.linalg import expm  # one matrix at a time (uniform grid)
+from scipy.linalg import bandwidth, expm
 from scipy.signal import lfilter
+
+try:  # the steps of scipy's expm, called without its per-call overhead (see _expm)
+    from scipy.linalg._matfuncs_expm import pade_UV_calc, pick_pade_structure
+except ImportError:  # pragma: no cover - a scipy without them: its public expm
+    pade_UV_calc = pick_pade_structure = None
 
 from ms_speed_planner.errors import ConfigError, ProfileError
 
@@ -136,6 +141,30 @@ def hill(c2: np.ndarray, params: SicknessParams) -> np.ndarray:
     return r / (1.0 + r)
 
 
+def _expm(m: np.ndarray) -> np.ndarray:
+    """
+    Matrix exponential of one square matrix, bit for bit as ``scipy.linalg.expm``.
+
+    For a matrix neither diagonal nor triangular, it runs the same steps
+    (Pade structure, Pade approximant, squarings) as scipy 1.17's expm, whose
+    checks and loop over a stack cost about 10 us of its 15 us on a 4 x 4
+    matrix; the passenger estimator calls it twice for each odometry
+    message whose time step is new (docs/performance.md).  Any other matrix,
+    or a scipy without those steps, goes to ``scipy.linalg.expm``.
+    """
+    if pick_pade_structure is None or m.ndim != 2 or m.dtype != np.float64 or 0 in bandwidth(m):
+        return expm(m)
+    work = np.empty((5, *m.shape))
+    work[0] = m
+    order, squarings = pick_pade_structure(work)
+    if order < 0 or pade_UV_calc(work, order) != 0:
+        return expm(m)  # it raises the error
+    out = work[0]
+    for _ in range(squarings):
+        out = out @ out
+    return out
+
+
 @lru_cache(maxsize=4096)
 def _foh(a_key: tuple, b_key: tuple, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Exact first-order-hold discretisation: x+ = Phi x + G0 u_k + G1 (u_k+1 - u_k)."""
@@ -145,7 +174,7 @@ def _foh(a_key: tuple, b_key: tuple, dt_s: float) -> tuple[np.ndarray, np.ndarra
     m[:2, :2] = a * dt_s
     m[:2, 2] = b * dt_s
     m[2, 3] = 1.0
-    e = expm(m)
+    e = _expm(m)
     return e[:2, :2], e[:2, 2], e[:2, 3]
 
 
