@@ -37,6 +37,7 @@ try:  # the steps of scipy's expm, called without its per-call overhead (see _ex
     from scipy.linalg._matfuncs_expm import pade_UV_calc, pick_pade_structure
 except ImportError:  # pragma: no cover - a scipy without them: its public expm
     pade_UV_calc = pick_pade_structure = None
+_bandwidth = getattr(bandwidth, "__wrapped__", bandwidth)  # without scipy's wrapper for stacks (7 us -> 1.5 us)
 
 from ms_speed_planner.errors import ConfigError, ProfileError
 
@@ -152,7 +153,7 @@ def _expm(m: np.ndarray) -> np.ndarray:
     message whose time step is new (docs/performance.md).  Any other matrix,
     or a scipy without those steps, goes to ``scipy.linalg.expm``.
     """
-    if pick_pade_structure is None or m.ndim != 2 or m.dtype != np.float64 or 0 in bandwidth(m):
+    if pick_pade_structure is None or m.ndim != 2 or m.dtype != np.float64 or 0 in _bandwidth(m):
         return expm(m)
     work = np.empty((5, *m.shape))
     work[0] = m
