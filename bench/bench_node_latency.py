@@ -10,6 +10,10 @@ of the odometry message with that stamp.  The node's solve time comes from
 its ``~/status`` of the same odometry, so the latency can be read against
 the solve: median latency minus median solve is what the rest costs.
 
+``--echo`` runs, in place of the node, a bare rclpy node that answers every fifth
+odometry message at once with a ``SpeedCommand`` of its stamp: the two hops and
+the executors without any planning, the floor under "the rest".
+
 Usage::
 
     ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST .venv/bin/python bench/bench_node_latency.py [--duration-s 30]
@@ -46,6 +50,68 @@ def _percentiles(values_s: list[float]) -> dict[str, float]:
             "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(np.max(ms))}
 
 
+def _echo_node() -> int:
+    """Answer every fifth odometry message with a SpeedCommand of its stamp, from the callback (``--echo``)."""
+    import rclpy
+    from nav_msgs.msg import Odometry
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from ms_speed_msgs_py.msg import SpeedCommand
+
+    rclpy.init()
+    node = rclpy.create_node("echo")
+    pub = node.create_publisher(SpeedCommand, iface.COMMAND.resolved,
+                                QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    count = [0]
+
+    def on_odom(msg: Odometry) -> None:
+        count[0] += 1
+        if count[0] % 5 == 0:
+            out = SpeedCommand()
+            out.header.stamp = msg.header.stamp
+            out.target_speed_mps = 15.0
+            pub.publish(out)
+
+    node.create_subscription(Odometry, "/odom", on_odom, QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    return 0
+
+
+class _EchoProcess:
+    """The echo node in a child process, with NodeProcess's stop() and text()."""
+
+    def __init__(self, domain) -> None:
+        import subprocess
+        self.output = domain.log_dir / "echo_output.txt"
+        self._out = open(self.output, "w")
+        self.proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--echo-node"], env=domain.env,
+                                     stdout=self._out, stderr=subprocess.STDOUT, start_new_session=True)
+
+    def text(self) -> str:
+        self._out.flush()
+        return self.output.read_text(errors="replace")
+
+    def stop(self) -> int:
+        import signal
+        self.proc.send_signal(signal.SIGINT)
+        return self.proc.wait(timeout=15.0)
+
+    def __enter__(self) -> "_EchoProcess":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        self._out.close()
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and print a summary (JSON with ``--json``)."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -54,7 +120,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--odom-hz", type=float, default=50.0, help="odometry rate [Hz]")
     parser.add_argument("--rate-hz", type=float, default=10.0, help="the node's tick rate [Hz]")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    parser.add_argument("--echo", action="store_true", help="a bare echo node in place of the planner")
+    parser.add_argument("--echo-node", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.echo_node:
+        return _echo_node()
 
     from nav_msgs.msg import Odometry
     from nav_msgs.msg import Path as PathMsg
@@ -73,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     solve_ms: dict[int, float] = {}
     last_v = [0.0]
     with tempfile.TemporaryDirectory() as tmp, ros_domain(Path(tmp)) as domain, Peer(domain, "bench") as peer, \
-            NodeProcess(domain, {"rate_hz": float(args.rate_hz)}) as proc:
+            (_EchoProcess(domain) if args.echo else NodeProcess(domain, {"rate_hz": float(args.rate_hz)})) as proc:
         node = peer.node
         pub_path = node.create_publisher(PathMsg, "/path", QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
         pub_odom = node.create_publisher(Odometry, "/odom", qos)
@@ -93,7 +163,8 @@ def main(argv: list[str] | None = None) -> int:
 
         node.create_subscription(SpeedCommand, iface.COMMAND.resolved, on_command, qos)
         node.create_subscription(PlannerStatus, iface.STATUS.resolved, on_status, qos)
-        peer.wait_for_subscribers(pub_path, timeout_s=60.0)
+        if not args.echo:
+            peer.wait_for_subscribers(pub_path, timeout_s=60.0)
         peer.wait_for_subscribers(pub_odom, timeout_s=60.0)
         pub_path.publish(road_path_msg(road, step_m=10.0))
 
@@ -147,8 +218,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  the same, to the command's arrival at this reader (middleware receive time, before this "
               f"process's executor): median {rd['median_ms']:.1f} ms, p99 {rd['p99_ms']:.1f} ms, "
               f"max {rd['max_ms']:.1f} ms")
-        print(f"solve time of those ticks: median {sol['median_ms']:.1f} ms, p99 {sol['p99_ms']:.1f} ms; "
-              f"latency median - solve median = {lat['median_ms'] - sol['median_ms']:.1f} ms")
+        if sol["count"]:
+            print(f"solve time of those ticks: median {sol['median_ms']:.1f} ms, p99 {sol['p99_ms']:.1f} ms; "
+                  f"latency median - solve median = {lat['median_ms'] - sol['median_ms']:.1f} ms")
+        else:
+            print("no solve: the echo node answers at once")
         gap = summary["command_period_by_stamp"]
         print(f"command period by stamp: median {gap['median_ms']:.1f} ms, p99 {gap['p99_ms']:.1f} ms; drove "
               f"{s_m:.0f} m")
