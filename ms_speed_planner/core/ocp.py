@@ -374,17 +374,9 @@ class SpeedOptimizer:
                                                  j_max_mps3=limits.j_max_mps3, v_min_mps=limits.v_min_mps)
             vmax = np.maximum(vmax, np.minimum(v_reach + 1e-3, x0[IX_V]))
 
-        lbx = np.full((n + 1, self._stage), -np.inf)
-        ubx = np.full((n + 1, self._stage), np.inf)
-        lbx[:, IX_V], ubx[:, IX_V] = limits.v_min_mps**2, vmax**2
-        lbx[:, N_X], ubx[:, N_X] = -limits.j_max_mps3, limits.j_max_mps3
-        lbx[0, :N_X] = ubx[0, :N_X] = _internal(x0)
-        lbx = np.r_[lbx.ravel()[: self._n_dec], 0.0]
-        ubx = np.r_[ubx.ravel()[: self._n_dec], np.inf]
         rho_c = np.abs(rho) if curvature_bound_1pm is None else np.asarray(curvature_bound_1pm, dtype=float)
         if rho_c.shape != (n + 1,) or not np.all(np.isfinite(rho_c)):
             raise SolverError(f"curvature_bound_1pm must be {n + 1} finite values, got shape {rho_c.shape}")
-        p = np.concatenate([x0, ds_m, rho, rho_c, weights.as_array(x0[IX_MSI]), [limits.a_max_mps2, susceptibility]])
 
         guess = self._initial_guess(x0, vmax, ds_m, warm_shift, rho_c, limits.a_max_mps2)
         opts_iter = max(int(max_iter), 0)
@@ -402,6 +394,7 @@ class SpeedOptimizer:
                 used = "sqp"
             if found is None:  # IPOPT: the reference, and the SQP's fallback
                 sqp_status = status
+                p, lbx, ubx = self._ipopt_arrays(x0, ds_m, rho, rho_c, vmax, weights, limits, susceptibility)
                 found, status, it_ip = self._solve_ipopt(guess, p, lbx, ubx, opts_iter, deadline, t0, timeout_s,
                                                          relaxed_only=bool(sqp_status))
                 iters += it_ip
@@ -421,6 +414,19 @@ class SpeedOptimizer:
             return sol
         sol = self._fallback(x0, rho, ds_m, limits, status, iters, elapsed, warm_shift)
         return dataclasses.replace(sol, limits_used=limits_used)
+
+    def _ipopt_arrays(self, x0, ds_m, rho, rho_c, vmax, weights, limits, susceptibility):
+        """Return IPOPT's parameters and bounds (p, lbx, ubx) of the problem (built only when IPOPT runs)."""
+        n = self.horizon_steps
+        lbx = np.full((n + 1, self._stage), -np.inf)
+        ubx = np.full((n + 1, self._stage), np.inf)
+        lbx[:, IX_V], ubx[:, IX_V] = limits.v_min_mps**2, vmax**2
+        lbx[:, N_X], ubx[:, N_X] = -limits.j_max_mps3, limits.j_max_mps3
+        lbx[0, :N_X] = ubx[0, :N_X] = _internal(x0)
+        lbx = np.r_[lbx.ravel()[: self._n_dec], 0.0]
+        ubx = np.r_[ubx.ravel()[: self._n_dec], np.inf]
+        p = np.concatenate([x0, ds_m, rho, rho_c, weights.as_array(x0[IX_MSI]), [limits.a_max_mps2, susceptibility]])
+        return p, lbx, ubx
 
     def _solve_ipopt(self, guess: dict, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray, max_iter: int,
                      deadline: float | None, t0: float, timeout_s: float | None, relaxed_only: bool = False):
@@ -551,11 +557,12 @@ class SpeedOptimizer:
 
     def _unpack_table(self, table: np.ndarray, rho: np.ndarray, ds_m: np.ndarray, success: bool, status: str,
                       fallback: str, iters: int, elapsed: float, limits_used: tuple, used: str) -> OcpSolution:
-        sol = self._unpack(table.ravel()[: self._n_dec], rho, ds_m, success, status, fallback, iters, elapsed)
-        return dataclasses.replace(sol, limits_used=limits_used, solver_used=used)
+        return self._unpack(table.ravel()[: self._n_dec], rho, ds_m, success, status, fallback, iters, elapsed,
+                            limits_used=limits_used, solver_used=used)
 
     def _unpack(self, z: np.ndarray, rho: np.ndarray, ds_m: np.ndarray, success: bool, status: str,
-                fallback: str, iters: int, elapsed: float) -> OcpSolution:
+                fallback: str, iters: int, elapsed: float, *, limits_used: tuple = (0, None),
+                solver_used: str = "") -> OcpSolution:
         n, st = self.horizon_steps, self._stage
         full = np.concatenate([z, np.zeros(1)]).reshape(n + 1, st)
         states = full[:, :N_X].copy()
@@ -569,7 +576,8 @@ class SpeedOptimizer:
         return OcpSolution(s_m=s, t_s=t, v_mps=v.copy(), a_t_mps2=states[:, IX_A].copy(),
                            a_n_mps2=v**2 * rho, j_mps3=jerk, h=h, msi_pct=states[:, IX_MSI].copy(),
                            states=states, success=success, status=status, fallback=fallback,
-                           iterations=iters, solve_time_s=elapsed)
+                           iterations=iters, solve_time_s=elapsed, limits_used=limits_used,
+                           solver_used=solver_used)
 
     def _fallback(self, x0: np.ndarray, rho: np.ndarray, ds_m: np.ndarray, limits: Limits, status: str,
                   iters: int, elapsed: float, shift: float) -> OcpSolution:

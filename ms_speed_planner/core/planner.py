@@ -50,6 +50,7 @@ def _sickness_params(mu_s: float, gain: float, susceptibility: float) -> ms.Sick
     return ms.SicknessParams(mu_s=mu_s, gain=gain, susceptibility=susceptibility)
 
 
+_STEP_SHARES = np.linspace(0.0, 1.0, 17)  # where curvature_window samples each step
 BETWEEN_NODES_MARGIN = 0.002
 """Share of a_max the NMPC keeps in reserve [1]: its bound holds at the nodes, with the largest |rho| around
 each, but between two nodes a_t and v^2 rho combine a little differently; measured on the bundled roads in
@@ -210,8 +211,7 @@ class HorizonPlanner:
         length = self.road.length_m
         lo = np.concatenate([[s_nodes_m[0]], s_nodes_m[:-1]])
         hi = np.concatenate([s_nodes_m[1:], [s_nodes_m[-1]]])
-        frac = np.linspace(0.0, 1.0, 17)
-        pts = lo[:, None] + (hi - lo)[:, None] * frac[None, :]
+        pts = lo[:, None] + (hi - lo)[:, None] * _STEP_SHARES[None, :]
         inside = pts <= length
         samples = np.where(inside, self.road.curvature(np.minimum(pts, length)), 0.0)
         rho = np.where(s_nodes_m <= length, self.road.curvature(np.minimum(s_nodes_m, length)), 0.0)

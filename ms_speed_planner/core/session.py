@@ -67,6 +67,7 @@ V_MIN_TOLERANCE_SHARE = 0.02
 approaches v_min from below and would never reach it [1]."""
 MAX_PLAUSIBLE_ACCEL_MPS2 = 15.0
 """Beyond about 1.5 g of lateral or longitudinal acceleration no road vehicle's tyres hold: a sensor fault [m/s^2]."""
+_AHEAD_SHARES = np.linspace(0.0, 1.0, 6)  # where the command's curvature is read over the next tick's road
 
 # ================================================================================================
 # inputs and outputs
@@ -889,7 +890,7 @@ class PlannerSession:
         cfg = self._config
         if self.road is None or self._s_m is None:
             return cfg.a_max_mps2
-        ahead = np.clip(self._s_m + np.linspace(0.0, 1.0, 6) * (max(v, 0.0) * horizon_s + 1.0), 0.0,
+        ahead = np.clip(self._s_m + _AHEAD_SHARES * (max(v, 0.0) * horizon_s + 1.0), 0.0,
                         self.road.length_m)
         a_n = max(v, 0.0) ** 2 * float(np.max(np.abs(self.road.curvature(ahead))))
         return math.sqrt(max(cfg.a_max_mps2**2 - a_n**2, 0.0))
