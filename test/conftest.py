@@ -21,6 +21,10 @@ from pathlib import Path
 
 import pytest
 
+from ms_speed_planner.processes import single_threaded_blas
+
+single_threaded_blas()  # as the entry points do; the xdist workers' spinning BLAS threads slowed each other
+
 ROOT = Path(__file__).resolve().parent.parent
 ROUTES = ROOT / "ms_speed_planner" / "data" / "routes"
 DATA = Path(__file__).resolve().parent / "data"

@@ -718,3 +718,26 @@ def test_a_bag_directory_named_like_sqlite_is_still_mcap(tmp_path, capsys):
     assert cli.main(["make-bag", "--route", str(ROUTE), "--start-m", "7450", "--end-m", "7480", "--out",
                      str(out)]) == 0
     assert "(mcap," in capsys.readouterr().out and bag_info(out).storage == "mcap"
+
+
+def test_the_entry_points_run_blas_on_one_thread_unless_the_user_chose():
+    probe = textwrap.dedent("""
+        import json, os, sys
+        import numpy, scipy.linalg, threadpoolctl
+        from ms_speed_planner.processes import single_threaded_blas
+        before = [i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"]
+        single_threaded_blas()
+        after = [i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"]
+        print(json.dumps({"before": before, "after": after, "env": os.environ.get("OPENBLAS_NUM_THREADS")}))
+    """)
+    clean = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
+    runs = {}
+    for name, extra in (("default", {}), ("chosen", {"OPENBLAS_NUM_THREADS": "2"})):
+        out = subprocess.run([sys.executable, "-c", probe], env={**clean, **extra}, capture_output=True, text=True,
+                             timeout=60, check=True)
+        runs[name] = json.loads(out.stdout)
+    default, chosen = runs["default"], runs["chosen"]
+    assert default["after"] and set(default["after"]) == {1} and default["env"] == "1"
+    if (os.cpu_count() or 1) > 1:
+        assert max(default["before"]) > 1   # the probe can fail: OpenBLAS starts with more threads
+    assert chosen["env"] == "2" and chosen["after"] == chosen["before"]

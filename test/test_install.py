@@ -55,6 +55,7 @@ PYTHON_MODULES = {
     "mcap": ({"mcap-ros2-support"}, {"mcap"}),
     "mcap_ros2": ({"mcap-ros2-support"}, {"mcap-ros2-support"}),
     "dask": (set(), {"dask"}),
+    "threadpoolctl": (set(), {"threadpoolctl"}),
     "distributed": (set(), {"distributed"}),
     "pytest": ({"python3-pytest"}, set()),
     "packaging": ({"python3-packaging"}, set()),

@@ -48,6 +48,7 @@ from ms_speed_planner.core.session import Command, PlannerSession, TickResult
 from ms_speed_planner.errors import ConfigError, MsSpeedPlannerError, RoadError
 from ms_speed_planner.interface import ERROR, NODE_NAME, OK, WARN
 from ms_speed_planner.io.state_file import load_passenger_state, save_passenger_state
+from ms_speed_planner.processes import single_threaded_blas
 from ms_speed_planner.ros import convert
 from ms_speed_planner.ros.path_road import PathRoadBuilder
 
@@ -671,6 +672,7 @@ def main(args: list[str] | None = None) -> int:
     args : list of str, optional
         Command line (default ``sys.argv``), ``--ros-args`` included.
     """
+    single_threaded_blas()
     try:
         return _run(args)
     except KeyboardInterrupt:  # a second SIGINT before the clean-up could ignore it

@@ -52,6 +52,7 @@ from pathlib import Path
 from ms_speed_planner import __version__
 from ms_speed_planner.errors import MsSpeedPlannerError
 from ms_speed_planner.io.atomic import remove_all_staging
+from ms_speed_planner.processes import single_threaded_blas
 from ms_speed_planner.tools.cmd_bags import (  # noqa: F401
     DEMO_BAG,
     DEMO_OVERRIDES,
@@ -108,6 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     Ctrl-C or SIGTERM (nothing is left half-written: the staging directories
     are removed on the way out, and by :func:`remove_all_staging` at the end).
     """
+    single_threaded_blas()
     signals = _signals   # the one instance the subcommands check
     signals.reset()
     signals.install()
