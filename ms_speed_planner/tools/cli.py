@@ -108,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
     bad arguments exit with 2 through argparse) and 130 when interrupted by
     Ctrl-C or SIGTERM (nothing is left half-written: the staging directories
     are removed on the way out, and by :func:`remove_all_staging` at the end).
+    The process's BLAS runs on one thread from here on
+    (:func:`ms_speed_planner.processes.single_threaded_blas`).
     """
     single_threaded_blas()
     signals = _signals   # the one instance the subcommands check
