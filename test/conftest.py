@@ -3,8 +3,8 @@ Shared fixtures, paths and the test tiers.
 
 Tiers (pytest markers, registered here):
 
-- ``unit``: pure functions and the core, against closed forms and measured data; about a minute in
-  all (``pytest -m "unit and not slow"``);
+- ``unit``: pure functions and the core, against closed forms and measured data; about a minute and a
+  half on two workers (``pytest -n 2 -m "unit and not slow"``);
 - ``ros``: real rclpy nodes across processes, each test on its own ROS_DOMAIN_ID with loopback
   discovery, and bags read back with an independent reader;
 - ``slow``: anything that takes more than about ten seconds (``pytest -m "not slow"`` is the
@@ -30,7 +30,7 @@ ROUTES = ROOT / "ms_speed_planner" / "data" / "routes"
 DATA = Path(__file__).resolve().parent / "data"
 
 TIERS = {
-    "unit": "pure functions and the core, without ROS; about a minute in all",
+    "unit": "pure functions and the core, without ROS; about a minute and a half on two workers",
     "ros": "real rclpy nodes across processes, or bags read back with an independent reader",
     "slow": "takes more than about ten seconds",
 }

@@ -14,6 +14,8 @@ import pytest
 from ms_speed_planner.tools.cli import main
 from ms_speed_planner.core.evaluation import evaluate_profile
 
+pytestmark = pytest.mark.unit
+
 EXE = Path(sys.executable).parent / "ms-speed-planner"
 SUMMARY = re.compile(r"^duration (\d+\.\d) s, max MSI (\d+\.\d\d) %, max ISO MSI (\d+\.\d\d) %$")
 HEADER = ["t_s", "speed_mps", "a_t_mps2", "note", "a_n_mps2"]

@@ -12,6 +12,8 @@ from ms_speed_planner.config import (PlannerConfig, default_config_path, load_co
                                      parse_override, read_parameter_file)
 from ms_speed_planner.errors import ConfigError
 
+pytestmark = pytest.mark.unit
+
 YAML = ROOT / "config" / "ms_speed_planner.yaml"
 
 

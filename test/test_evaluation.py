@@ -9,6 +9,8 @@ from ms_speed_planner.core import iso2631, sickness
 from ms_speed_planner.errors import ConfigError, ProfileError
 from ms_speed_planner.core.evaluation import ProfileEvaluation, evaluate_profile
 
+pytestmark = pytest.mark.unit
+
 
 def _profile(seed=0, duration_s=900.0, dt_s=0.1):
     rng = np.random.default_rng(seed)

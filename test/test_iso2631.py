@@ -9,6 +9,8 @@ from scipy import signal
 from ms_speed_planner.core import iso2631
 from ms_speed_planner.errors import ConfigError, ProfileError
 
+pytestmark = pytest.mark.unit
+
 # ISO 2631-1:1997 Table 3, weighting Wf (docs/science.md §4): f [Hz] -> factor
 TABLE3_WF = {0.1: 0.695, 0.16: 1.006, 0.2: 0.992, 0.25: 0.854, 0.5: 0.224, 1.0: 0.0235}
 

@@ -18,6 +18,8 @@ from ms_speed_planner.core.simulation import plan_route
 from ms_speed_planner.core.road import Road
 from ms_speed_planner.io.road_files import load_road
 
+pytestmark = pytest.mark.unit
+
 A_MAX = 0.3 * G_MPS2
 TOL = 1e-3
 
@@ -113,6 +115,7 @@ def winding_runs(winding) -> dict[str, object]:
     return runs
 
 
+@pytest.mark.slow
 def test_min_time_is_the_fastest_cost(winding_runs):
     fastest = winding_runs["min_time"].travel_time_s
     for name, result in winding_runs.items():
@@ -120,12 +123,14 @@ def test_min_time_is_the_fastest_cost(winding_runs):
             assert result.travel_time_s >= fastest * (1 - 1e-3), name
 
 
+@pytest.mark.slow
 def test_larger_adaptive_weight_lowers_msi_and_lengthens_the_trip(winding_runs):
     low, high = winding_runs["adaptive_low"], winding_runs["adaptive_high"]
     assert high.evaluation.msi_max_pct < low.evaluation.msi_max_pct
     assert high.travel_time_s > low.travel_time_s
 
 
+@pytest.mark.slow
 def test_every_run_respects_the_constraints_and_stops(winding_runs, winding):
     for name, result in winding_runs.items():
         cfg = PlannerConfig()
@@ -195,6 +200,7 @@ def test_bad_input_is_named(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_sweep_writes_runs_table_and_plots(tmp_path, winding):
     route = write_route_csv(tmp_path / "road.csv", winding, 800.0)
     out = tmp_path / "sweep"

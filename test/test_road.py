@@ -18,6 +18,8 @@ from ms_speed_planner.core.road import Road, RoadSamples, latlon_to_local
 from ms_speed_planner.io.road_files import load_road
 from conftest import DATA, ROUTES
 
+pytestmark = pytest.mark.unit
+
 FIXTURES = DATA / "roads"
 BUNDLED = ("a1_s_firenze_arezzo_chiusi", "a16_e_baiano_avellino", "alps_furka_pass_west")
 

@@ -10,6 +10,8 @@ from conftest import ROOT
 from ms_speed_planner.core import sickness
 from ms_speed_planner.errors import ConfigError, ProfileError
 
+pytestmark = pytest.mark.unit
+
 P = sickness.SicknessParams()
 
 
