@@ -358,3 +358,25 @@ def test_plan_path_and_markers_bytes_equal_rclpys_serialisation(frame_id, points
         assert differ == [], f"{msgtype} differs at data bytes {differ}"
         assert all(b == 0 for b, m in zip(ours, mask) if not m)
         assert deserialize_message(ours, cls) == deserialize_message(data, cls)
+
+
+def test_the_planned_profile_carries_the_plans_arrays_exactly():
+    from types import SimpleNamespace
+
+    from ms_speed_msgs_py.msg import PlannedProfile
+    from ms_speed_planner.ros import convert
+
+    rng = np.random.default_rng(5)
+    names = ("s_m", "t_s", "v_mps", "a_t_mps2", "a_n_mps2", "h", "msi_pct")
+    plan = SimpleNamespace(**{n: rng.normal(size=41) for n in names}, j_mps3=rng.normal(size=40), success=True,
+                           fallback="none", solve_time_s=0.004)
+    plan.h = plan.h.tolist()   # h may come as a sequence
+    result = SimpleNamespace(plan=plan, plan_s0_m=1234.5, stamp_ns=7 * 10**9 + 11)
+    msg = convert.profile_msg(result, frame_id="map", cost="adaptive")
+    expected = PlannedProfile(s_m=(1234.5 + plan.s_m).tolist(), t_s=plan.t_s.tolist(), v_mps=plan.v_mps.tolist(),
+                              a_t_mps2=plan.a_t_mps2.tolist(), a_n_mps2=plan.a_n_mps2.tolist(),
+                              j_mps3=plan.j_mps3.tolist(), h=list(plan.h), msi_pct=plan.msi_pct.tolist(),
+                              cost="adaptive", success=True, fallback="none", solve_time_s=0.004)
+    expected.header.stamp.sec, expected.header.stamp.nanosec = 7, 11
+    expected.header.frame_id = "map"
+    assert msg == expected   # (their CDR bytes may differ in the alignment padding, which is not initialised)

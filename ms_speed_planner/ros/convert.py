@@ -6,6 +6,7 @@ rclpy message objects, and CDR bytes for the plan's Path and markers; nothing he
 
 from __future__ import annotations
 
+import array
 import dataclasses
 import math
 import sys
@@ -106,13 +107,18 @@ def simple_status_msg(*, stamp: int, kind: str, accepted: bool, level: int, mode
 def profile_msg(result: TickResult, *, frame_id: str, cost: str) -> PlannedProfile:
     """Return the PlannedProfile of a tick's plan (arc length along the path in use)."""
     sol = result.plan
-    msg = PlannedProfile(s_m=(result.plan_s0_m + sol.s_m).tolist(), t_s=sol.t_s.tolist(), v_mps=sol.v_mps.tolist(),
-                         a_t_mps2=sol.a_t_mps2.tolist(), a_n_mps2=sol.a_n_mps2.tolist(), j_mps3=sol.j_mps3.tolist(),
-                         h=np.asarray(sol.h, dtype=float).tolist(), msi_pct=sol.msi_pct.tolist(), cost=cost,
+    msg = PlannedProfile(s_m=_float64s(result.plan_s0_m + sol.s_m), t_s=_float64s(sol.t_s), v_mps=_float64s(sol.v_mps),
+                         a_t_mps2=_float64s(sol.a_t_mps2), a_n_mps2=_float64s(sol.a_n_mps2),
+                         j_mps3=_float64s(sol.j_mps3), h=_float64s(sol.h), msi_pct=_float64s(sol.msi_pct), cost=cost,
                          success=bool(sol.success), fallback=sol.fallback, solve_time_s=float(sol.solve_time_s))
     msg.header.stamp = time_msg(result.stamp_ns)
     msg.header.frame_id = frame_id
     return msg
+
+
+def _float64s(values: Any) -> array.array:
+    """A float64[] field's value: an array.array, which the message takes without checking every element (a list: 2x the time)."""
+    return array.array("d", np.ascontiguousarray(values, dtype=float).tobytes())
 
 
 def plan_path_and_markers(result: TickResult, road: Any, *, frame_id: str, v_max_mps: float
