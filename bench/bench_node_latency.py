@@ -83,35 +83,6 @@ def _echo_node() -> int:
     return 0
 
 
-class _EchoProcess:
-    """The echo node in a child process, with NodeProcess's stop() and text()."""
-
-    def __init__(self, domain) -> None:
-        import subprocess
-        self.output = domain.log_dir / "echo_output.txt"
-        self._out = open(self.output, "w")
-        self.proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--echo-node"], env=domain.env,
-                                     stdout=self._out, stderr=subprocess.STDOUT, start_new_session=True)
-
-    def text(self) -> str:
-        self._out.flush()
-        return self.output.read_text(errors="replace")
-
-    def stop(self) -> int:
-        import signal
-        self.proc.send_signal(signal.SIGINT)
-        return self.proc.wait(timeout=15.0)
-
-    def __enter__(self) -> "_EchoProcess":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
-        self._out.close()
-
-
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and print a summary (JSON with ``--json``)."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -143,7 +114,9 @@ def main(argv: list[str] | None = None) -> int:
     solve_ms: dict[int, float] = {}
     last_v = [0.0]
     with tempfile.TemporaryDirectory() as tmp, ros_domain(Path(tmp)) as domain, Peer(domain, "bench") as peer, \
-            (_EchoProcess(domain) if args.echo else NodeProcess(domain, {"rate_hz": float(args.rate_hz)})) as proc:
+            NodeProcess(domain, {"rate_hz": float(args.rate_hz)},
+                        command=[sys.executable, str(Path(__file__).resolve()), "--echo-node"] if args.echo
+                        else None) as proc:
         node = peer.node
         pub_path = node.create_publisher(PathMsg, "/path", QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
         pub_odom = node.create_publisher(Odometry, "/odom", qos)

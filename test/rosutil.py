@@ -96,14 +96,19 @@ class NodeProcess:
         ``-p name:=value`` overrides (floats written with a decimal point).
     extra_args : list of str, optional
         More ``--ros-args`` arguments (remaps, ``--params-file``...).
+    command : list of str, optional
+        Another program to run in its place (a benchmark's stand-in node); ``params`` and
+        ``extra_args`` then do not apply.
     """
 
     def __init__(self, domain: RosDomain, params: dict[str, Any] | None = None,
-                 extra_args: list[str] | None = None) -> None:
+                 extra_args: list[str] | None = None, command: list[str] | None = None) -> None:
         args = [str(NODE_EXECUTABLE), "--ros-args"]
         for name, value in (params or {}).items():
             args += ["-p", f"{name}:={_ros_value(value)}"]
         args += extra_args or []
+        if command is not None:
+            args = list(command)
         self.output = domain.log_dir / "node_output.txt"
         self._out = open(self.output, "w")
         # own process group: the signals of a test do not reach pytest

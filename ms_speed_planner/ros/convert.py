@@ -117,7 +117,7 @@ def profile_msg(result: TickResult, *, frame_id: str, cost: str) -> PlannedProfi
 
 
 def _float64s(values: Any) -> array.array:
-    """A float64[] field's value: an array.array, which the message takes without checking every element (a list: 2x the time)."""
+    """A float64[] field's value as an array.array: the message takes it without checking each element."""
     return array.array("d", np.ascontiguousarray(values, dtype=float).tobytes())
 
 
