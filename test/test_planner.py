@@ -235,6 +235,41 @@ def test_a_road_shorter_than_the_horizon_has_a_solution_every_tick(start_m, leng
     assert_stops_at_the_end(result, road)
 
 
+def test_the_grid_follows_v0_below_the_braking_envelope_whatever_the_previous_plan():
+    """
+    ds_k = step_time_s * min(v0, envelope(s_k)), the first step v0 * step_time_s (docs/science.md §2).
+
+    The grid must not depend on the previous plan: when it followed the previous plan's speed, the
+    horizon's end moved back and forth across a bend tick by tick on the passes.
+    """
+    from ms_speed_planner.core.planner import HorizonPlanner
+
+    road = load_road(ROUTES / "alps_spluegen_pass_south.csv").slice(0.0, 3000.0)
+    cfg = PlannerConfig(solve_timeout_s=0.0)
+    hp = HorizonPlanner(road, cfg)
+    v0 = 14.0
+    fresh = hp.window(100.0, v0, cfg)
+    x0 = np.zeros(N_X)
+    x0[0] = v0
+    hp.solve(100.0, x0, cfg)
+    s_prev, v_prev = hp._previous
+    hp._previous = (s_prev, 0.5 * v_prev)  # a previous plan much slower than v0
+    for got, want in zip(hp.window(100.0, v0, cfg), fresh):
+        np.testing.assert_array_equal(got, want)
+    ds = fresh[0]
+    s = 100.0 + np.concatenate([[0.0], np.cumsum(ds)])
+    env = np.interp(s[1:-1], hp._env_s, hp._env_v)
+    assert ds[0] == pytest.approx(cfg.step_time_s * v0)
+    np.testing.assert_allclose(ds[1:], cfg.step_time_s * np.maximum(np.minimum(v0, env), cfg.v_min_mps), rtol=1e-12)
+    assert np.any(env < v0), "the window should reach a bend whose envelope is below v0"
+    # an external limit caps the steps too
+    ds_lim = hp.window(100.0, v0, cfg, v_limit_mps=5.0)[0]
+    env_lim = np.interp(100.0 + np.cumsum(ds_lim)[:-1], hp._env_s, hp._env_v)
+    assert ds_lim[0] == pytest.approx(cfg.step_time_s * v0)
+    np.testing.assert_allclose(ds_lim[1:], cfg.step_time_s * np.maximum(np.minimum(5.0, env_lim), cfg.v_min_mps),
+                               rtol=1e-12)
+
+
 @pytest.mark.slow
 def test_susceptibility_scales_the_msi_and_only_the_adaptive_profile():
     """

@@ -2,9 +2,9 @@
 One horizon of the receding-horizon planner (docs/science.md §6).
 
 :class:`HorizonPlanner` turns a road position and a vehicle state into one
-NMPC solve: the road window at the nodes of the horizon (ds_k = v_k *
-step_time_s), the speed bounds, the end-of-road stop and a braking envelope
-for the horizon's last node.  The planning session
+NMPC solve: the road window at the nodes of the horizon (ds_k = step_time_s *
+v0, less where the braking envelope is lower), the speed bounds, the
+end-of-road stop and a braking envelope for the horizon's last node.  The planning session
 (:mod:`ms_speed_planner.core.session`) drives it, online and offline.
 """
 
@@ -139,32 +139,32 @@ class HorizonPlanner:
         return stop_approach_speed(to_go, v_min_mps=config.v_min_mps, decel_mps2=STOP_DECEL_SHARE * config.a_max_mps2,
                                    j_max_mps3=config.j_max_mps3)
 
-    def window(self, s0_m: float, v0_mps: float, config: PlannerConfig
+    def window(self, s0_m: float, v0_mps: float, config: PlannerConfig, *, v_limit_mps: float | None = None
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """
         Return (ds per step, curvature, |curvature| bound, v_max) of the horizon starting at ``s0_m``.
 
-        **Decision** (docs/science.md §2 asks for ds = v0 * 0.5 s): each step is
-        ds_k = step_time_s * v_pred(s_k), with v_pred the previous plan's speed
-        at that node (v0 for the first one), so the first step is the paper's
-        v0 * step_time_s and every step stays about step_time_s long.  With one
-        ds for the whole horizon, a horizon that brakes hard (the stop at the
-        end of the road, a hairpin) has steps of many seconds at low speed,
-        which RK4 cannot integrate for the UniPG band-pass (poles at
-        -0.83 +/- 0.84j rad/s).
+        **Decision** (docs/science.md §2): each step is ds_k = step_time_s *
+        min(v0, v_env(s_k), v_limit), with v_env the braking envelope of the
+        road's curves, speed limits and end (for the first step v0 alone, the
+        paper's ds = v0 * step_time_s).  So the steps follow the paper's v0
+        except where braking must go below it (a hairpin, the stop at the end
+        of the road, an external limit), whose low-speed steps would otherwise
+        last many seconds, which RK4 cannot integrate for the UniPG band-pass
+        (poles at -0.83 +/- 0.84j rad/s).  The grid does not depend on the
+        previous plan: with the previous plan's speed as the prediction, a
+        horizon whose end moved back and forth across a bend alternated tick by
+        tick between two plans, and those ticks were most of the solves IPOPT
+        took over on the passes (docs/performance.md, "A grid that follows v0").
 
         With a finite :data:`KEEP_NODES_SHARE` (off by default), a tick that
         starts within the previous plan's first step (the node's 10 Hz ticks,
         four in five) keeps the previous nodes ahead, and only its first step
         is shorter, down to that share of v0 * step_time_s.  Ideal tracking
         (``plan``, 2 Hz) starts at the previous second node and builds a new
-        grid every tick either way.  Beyond the previous plan's last node, the
-        predicted speed is its last speed capped by the braking envelope, so that
-        a horizon reaching beyond a short road's end keeps steps of about
-        step_time_s there too (docs/performance.md, "A road shorter than the
-        horizon").
-        Beyond the end of the road the curvature is 0;
-        :meth:`stop_envelope` bounds the speed, so the plan slows to v_min there.
+        grid every tick either way.  Beyond the end of the road the curvature
+        is 0; :meth:`stop_envelope` bounds the speed, so the plan slows to
+        v_min there.
         """
         self._update_envelope(config)
         n = self.optimizer.horizon_steps
@@ -176,16 +176,11 @@ class HorizonPlanner:
                 < prev[0][1] - KEEP_NODES_SHARE * self.step_time_s * max(v0_mps, v_floor)):
             s[1:] = prev[0][1:]
         else:
-            ps, pv = (prev[0].tolist(), prev[1].tolist()) if prev is not None else (None, None)
             env_s, env_v = self._env_s_list, self._env_v_list
+            v_cap = v0_mps if v_limit_mps is None else min(v0_mps, max(float(v_limit_mps), v_floor))
             s_k = float(s0_m)
             for k in range(n):
-                if k == 0 or prev is None:
-                    v = v0_mps
-                elif s_k < ps[-1]:
-                    v = _interp_scalar(s_k, ps, pv)
-                else:   # beyond the previous plan: its last speed, but no faster than the braking envelope
-                    v = min(pv[-1], _interp_scalar(s_k, env_s, env_v))
+                v = v0_mps if k == 0 else min(v_cap, _interp_scalar(s_k, env_s, env_v))
                 s_k += self.step_time_s * max(v, v_floor)
                 s[k + 1] = s_k
         ds = np.diff(s)
@@ -231,10 +226,10 @@ class HorizonPlanner:
         :meth:`SpeedOptimizer.solve`).  ``config.solve_timeout_s == 0`` means
         no wall-time limit (the solve is bounded by iterations only).
         """
-        ds, rho, rho_bound, vmax = self.window(s0_m, float(x0[IX_V]), config)
+        if v_limit_mps is not None and (not np.isfinite(v_limit_mps) or v_limit_mps <= 0.0):
+            raise SolverError(f"v_limit_mps must be finite and > 0, got {v_limit_mps!r}")
+        ds, rho, rho_bound, vmax = self.window(s0_m, float(x0[IX_V]), config, v_limit_mps=v_limit_mps)
         if v_limit_mps is not None:
-            if not np.isfinite(v_limit_mps) or v_limit_mps <= 0.0:
-                raise SolverError(f"v_limit_mps must be finite and > 0, got {v_limit_mps!r}")
             vmax = np.minimum(vmax, max(float(v_limit_mps), config.v_min_mps))
         shift = 1.0
         if self._previous is not None:  # where s0 falls in the previous plan's nodes, in steps
