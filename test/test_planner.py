@@ -235,39 +235,49 @@ def test_a_road_shorter_than_the_horizon_has_a_solution_every_tick(start_m, leng
     assert_stops_at_the_end(result, road)
 
 
-def test_the_grid_follows_v0_below_the_braking_envelope_whatever_the_previous_plan():
+def test_the_grid_is_no_faster_than_v0_the_braking_envelope_and_the_previous_plan():
     """
-    ds_k = step_time_s * min(v0, envelope(s_k)), the first step v0 * step_time_s (docs/science.md §2).
+    ds_k = step_time_s * min(v0, envelope(s_k), previous plan(s_k)), the first step v0 * step_time_s.
 
-    The grid must not depend on the previous plan: when it followed the previous plan's speed, the
-    horizon's end moved back and forth across a bend tick by tick on the passes.
+    A previous plan faster than v0 must not lengthen the grid: when it did, the horizon's end moved
+    back and forth across a bend tick by tick on the passes (docs/science.md §2).
     """
     from ms_speed_planner.core.planner import HorizonPlanner
 
     road = load_road(ROUTES / "alps_spluegen_pass_south.csv").slice(0.0, 3000.0)
     cfg = PlannerConfig(solve_timeout_s=0.0)
     hp = HorizonPlanner(road, cfg)
-    v0 = 14.0
-    fresh = hp.window(100.0, v0, cfg)
+    v0, s0 = 14.0, 100.0
+    fresh = hp.window(s0, v0, cfg)
     x0 = np.zeros(N_X)
     x0[0] = v0
-    hp.solve(100.0, x0, cfg)
+    hp.solve(s0, x0, cfg)
     s_prev, v_prev = hp._previous
-    hp._previous = (s_prev, 0.5 * v_prev)  # a previous plan much slower than v0
-    for got, want in zip(hp.window(100.0, v0, cfg), fresh):
+
+    def nodes(ds):
+        return s0 + np.concatenate([[0.0], np.cumsum(ds)])
+
+    def expected(ds, v_other):
+        s = nodes(ds)[1:-1]
+        return cfg.step_time_s * np.maximum(np.minimum.reduce([np.full(s.size, v0), np.interp(s, hp._env_s, hp._env_v),
+                                                               v_other(s)]), cfg.v_min_mps)
+
+    hp._previous = (s_prev, 2.0 * v_prev + 50.0)  # faster than v0 everywhere: no effect
+    for got, want in zip(hp.window(s0, v0, cfg), fresh):
         np.testing.assert_array_equal(got, want)
     ds = fresh[0]
-    s = 100.0 + np.concatenate([[0.0], np.cumsum(ds)])
-    env = np.interp(s[1:-1], hp._env_s, hp._env_v)
     assert ds[0] == pytest.approx(cfg.step_time_s * v0)
-    np.testing.assert_allclose(ds[1:], cfg.step_time_s * np.maximum(np.minimum(v0, env), cfg.v_min_mps), rtol=1e-12)
-    assert np.any(env < v0), "the window should reach a bend whose envelope is below v0"
-    # an external limit caps the steps too
-    ds_lim = hp.window(100.0, v0, cfg, v_limit_mps=5.0)[0]
-    env_lim = np.interp(100.0 + np.cumsum(ds_lim)[:-1], hp._env_s, hp._env_v)
-    assert ds_lim[0] == pytest.approx(cfg.step_time_s * v0)
-    np.testing.assert_allclose(ds_lim[1:], cfg.step_time_s * np.maximum(np.minimum(5.0, env_lim), cfg.v_min_mps),
-                               rtol=1e-12)
+    np.testing.assert_allclose(ds[1:], expected(ds, lambda s: np.full(s.size, np.inf)), rtol=1e-12)
+    assert np.any(np.interp(nodes(ds), hp._env_s, hp._env_v) < v0), "the window should reach a bend below v0"
+    # a slower previous plan shortens the steps (beyond its end: its last speed)
+    hp._previous = (s_prev, 0.5 * v_prev)
+    ds = hp.window(s0, v0, cfg)[0]
+    assert ds[0] == pytest.approx(cfg.step_time_s * v0)
+    np.testing.assert_allclose(ds[1:], expected(ds, lambda s: np.interp(s, s_prev, 0.5 * v_prev)), rtol=1e-12)
+    # and so does an external limit
+    hp._previous = None
+    ds = hp.window(s0, v0, cfg, v_limit_mps=5.0)[0]
+    np.testing.assert_allclose(ds[1:], expected(ds, lambda s: np.full(s.size, 5.0)), rtol=1e-12)
 
 
 @pytest.mark.slow

@@ -3,9 +3,10 @@ One horizon of the receding-horizon planner (docs/science.md §6).
 
 :class:`HorizonPlanner` turns a road position and a vehicle state into one
 NMPC solve: the road window at the nodes of the horizon (ds_k = step_time_s *
-v0, less where the braking envelope is lower), the speed bounds, the
-end-of-road stop and a braking envelope for the horizon's last node.  The planning session
-(:mod:`ms_speed_planner.core.session`) drives it, online and offline.
+v0, less where the braking envelope or the previous plan is slower), the
+speed bounds, the end-of-road stop and a braking envelope for the horizon's
+last node.  The planning session (:mod:`ms_speed_planner.core.session`)
+drives it, online and offline.
 """
 
 from __future__ import annotations
@@ -145,17 +146,20 @@ class HorizonPlanner:
         Return (ds per step, curvature, |curvature| bound, v_max) of the horizon starting at ``s0_m``.
 
         **Decision** (docs/science.md §2): each step is ds_k = step_time_s *
-        min(v0, v_env(s_k), v_limit), with v_env the braking envelope of the
-        road's curves, speed limits and end (for the first step v0 alone, the
-        paper's ds = v0 * step_time_s).  So the steps follow the paper's v0
-        except where braking must go below it (a hairpin, the stop at the end
-        of the road, an external limit), whose low-speed steps would otherwise
-        last many seconds, which RK4 cannot integrate for the UniPG band-pass
-        (poles at -0.83 +/- 0.84j rad/s).  The grid does not depend on the
-        previous plan: with the previous plan's speed as the prediction, a
-        horizon whose end moved back and forth across a bend alternated tick by
-        tick between two plans, and those ticks were most of the solves IPOPT
-        took over on the passes (docs/performance.md, "A grid that follows v0").
+        min(v0, v_env(s_k), v_prev(s_k), v_limit), with v_env the braking
+        envelope of the road's curves, speed limits and end, v_prev the
+        previous plan's speed (its last speed beyond its end) and v_limit the
+        external limit; the first step is the paper's ds = v0 * step_time_s.
+        Where the plan brakes, the steps shrink with it: with one ds for the
+        whole horizon, a horizon that brakes hard (the stop at the end of the
+        road, a hairpin) has steps of many seconds at low speed, which RK4
+        cannot integrate for the UniPG band-pass (poles at -0.83 +/- 0.84j
+        rad/s), and long steps into a hairpin widen its curvature window
+        (:meth:`curvature_window`).  But no step is longer than v0's: when a
+        plan faster than v0 lengthened the next grid, a horizon whose end moved
+        back and forth across a bend alternated tick by tick between two plans,
+        and on the passes those ticks were most of the solves IPOPT took over
+        (docs/performance.md, "A grid no faster than v0").
 
         With a finite :data:`KEEP_NODES_SHARE` (off by default), a tick that
         starts within the previous plan's first step (the node's 10 Hz ticks,
@@ -177,10 +181,15 @@ class HorizonPlanner:
             s[1:] = prev[0][1:]
         else:
             env_s, env_v = self._env_s_list, self._env_v_list
+            ps, pv = (prev[0].tolist(), prev[1].tolist()) if prev is not None else (None, None)
             v_cap = v0_mps if v_limit_mps is None else min(v0_mps, max(float(v_limit_mps), v_floor))
             s_k = float(s0_m)
             for k in range(n):
-                v = v0_mps if k == 0 else min(v_cap, _interp_scalar(s_k, env_s, env_v))
+                v = v0_mps
+                if k > 0:
+                    v = min(v_cap, _interp_scalar(s_k, env_s, env_v))
+                    if ps is not None:  # beyond the previous plan's end: its last speed
+                        v = min(v, _interp_scalar(s_k, ps, pv))
                 s_k += self.step_time_s * max(v, v_floor)
                 s[k + 1] = s_k
         ds = np.diff(s)
