@@ -534,6 +534,21 @@ def test_a_new_path_s_limits_bound_the_watchdog_stop_before_any_odometry_on_it(s
     assert all(r.mode == "stale" and r.command.v_mps <= 5.0 + 1e-9 for r in stops)
 
 
+def test_the_final_stop_does_not_wait_for_a_next_state_from_which_no_stop_keeps_the_limits():
+    """
+    Stopping is possible now, and from the next planned state, still accelerating, neither the cubic
+    nor the quartic reaches the end within the limits: the stop begins now.  It used to wait whenever
+    the next state accelerated, and on a 3-m road the plan then stopped 0.29 m beyond the end.
+    """
+    from ms_speed_planner.core.session import final_stop_due, final_stop_ok, move_to_stop_ok
+
+    road, s, step = straight(3.0), 1.853, 0.624
+    assert final_stop_ok(road, 1.248, -1.007, 3.0 - s, CFG)
+    assert not final_stop_ok(road, 1.0, 0.146, 3.0 - s - step, CFG)
+    assert not move_to_stop_ok(road, 1.0, 0.146, 3.0 - s - step, CFG)
+    assert final_stop_due(road, s, 1.248, -1.007, v_next_mps=1.0, a_next_mps2=0.146, step_m=step, config=CFG)
+
+
 @pytest.mark.parametrize("length_m", [3.0, 5.0])
 def test_a_plan_on_a_road_of_a_few_metres_ends_at_its_end_within_the_jerk_limit(length_m):
     """Still accelerating where the cubic stop cannot keep the limits: the quartic does (it used to restart

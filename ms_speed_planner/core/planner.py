@@ -158,7 +158,7 @@ class HorizonPlanner:
         (:meth:`curvature_window`).  But no step is longer than v0's: when a
         plan faster than v0 lengthened the next grid, a horizon whose end moved
         back and forth across a bend alternated tick by tick between two plans,
-        and on the passes those ticks were most of the solves IPOPT took over
+        and on the passes IPOPT took over twice as many solves
         (docs/performance.md, "A grid no faster than v0").
 
         With a finite :data:`KEEP_NODES_SHARE` (off by default), a tick that

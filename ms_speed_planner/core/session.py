@@ -259,7 +259,11 @@ def final_stop_due(road: Road, s_m: float, v_mps: float, a_mps2: float, *, v_nex
     if v_mps > 5.0 * config.v_min_mps or remaining > 2.0 * d_stop + step_m:
         return False
     if final_stop_ok(road, v_mps, a_mps2, remaining, config):
-        return a_next_mps2 <= 0.1 and not final_stop_ok(road, v_next_mps, a_next_mps2, remaining - step_m, config)
+        if final_stop_ok(road, v_next_mps, a_next_mps2, remaining - step_m, config):
+            return False
+        # a plan still accelerating may wait for the quartic of the next tick, but only if that one keeps the
+        # limits: otherwise the stop would end beyond the end of the road
+        return not (a_next_mps2 > 0.1 and move_to_stop_ok(road, v_next_mps, a_next_mps2, remaining - step_m, config))
     # the cubic does not keep the limits from here (a plan still accelerating on a short path): the quickest
     # quartic (what the stop then is) at the last state from which it reaches the end within the limits
     if move_to_stop_ok(road, v_mps, a_mps2, remaining, config):
