@@ -84,6 +84,7 @@ def run_loop(road, cfg, solver: str, rate_hz: float, ticks: int, ref: OptiBaseli
     times, ref_times, iters = [], [], []
     fallbacks, used, status = collections.Counter(), collections.Counter(), collections.Counter()
     ref_failures = 0
+    real_time = 0
     weights, limits = weights_from_config(cfg).as_array(), limits_from_config(cfg)
     for tick in range(ticks):
         if s > road.length_m - 100.0:  # the last metres are the final stop, planned in time
@@ -108,6 +109,7 @@ def run_loop(road, cfg, solver: str, rate_hz: float, ticks: int, ref: OptiBaseli
         iters.append(sol.iterations)
         fallbacks[sol.fallback] += 1
         used[sol.solver_used or "-"] += 1
+        real_time += int(rti.REAL_TIME_ITERATE in sol.status)
         if not sol.success or sol.solver_used != solver:
             status[sol.status[:120]] += 1
         if rate_hz <= 2.0:
@@ -122,6 +124,7 @@ def run_loop(road, cfg, solver: str, rate_hz: float, ticks: int, ref: OptiBaseli
            "iterations_median": float(np.median(iters)), "failures": n - fallbacks["none"],
            "shifted": fallbacks["shifted"], "deceleration": fallbacks["deceleration"],
            "shifted_pct": 100.0 * fallbacks["shifted"] / max(n, 1), "solver_used": dict(used),
+           "real_time_iterates": real_time,
            "status": dict(status.most_common(8))}
     if ref_times:
         out["reference"] = {**stats_ms(ref_times), "failures": ref_failures}
@@ -178,7 +181,7 @@ def main() -> int:
                       f"p99 {r['solve_ms']['p99']:.2f} (x{case['sqp']['ratio_median']:.1f}, ref/p99 "
                       f"{case['sqp']['ratio_p99']:.2f}), ipopt median {case['ipopt']['median']:.2f} p99 "
                       f"{case['ipopt']['p99']:.2f}; sqp failures {r['failures']}, IPOPT took over "
-                      f"{r['solver_used'].get('ipopt', 0)}", flush=True)
+                      f"{r['solver_used'].get('ipopt', 0)}, real-time iterates {r['real_time_iterates']}", flush=True)
         Path(args.out).write_text(json.dumps(results, indent=2) + "\n")
         return 0
     for name in args.roads.split(","):
@@ -217,7 +220,7 @@ def main() -> int:
                                               "solve_ms": stats_ms(plan.solve_time_s)}
             print(f"whole A1 plan, {solver}: {wall:.1f} s, {plan.ticks} ticks", flush=True)
     lines = ["| road | rate | solver | ticks | median ms | p99 ms | max ms | ref median ms | ×median | "
-             "ref/p99 | failures | shifted | decel. | IPOPT used |", "|" + "---|" * 14]
+             "ref/p99 | failures | shifted | decel. | IPOPT used | real-time iterates |", "|" + "---|" * 15]
     for c in results["cases"]:
         for solver in args.solvers.split(","):
             r = c[solver]
@@ -227,7 +230,8 @@ def main() -> int:
                          f"{sm['p99']:.2f} | {sm['max']:.1f} | {ref.get('median', float('nan')):.2f} | "
                          f"{r.get('ratio_median', float('nan')):.1f} | {r.get('ratio_p99', float('nan')):.1f} | "
                          f"{r['failures']} | {r['shifted']} | {r['deceleration']} | "
-                         f"{r['solver_used'].get('ipopt', 0) if solver == 'sqp' else '-'} |")
+                         f"{r['solver_used'].get('ipopt', 0) if solver == 'sqp' else '-'} | "
+                         f"{r['real_time_iterates'] if solver == 'sqp' else '-'} |")
     if "whole_route" in results:
         for solver, w in results["whole_route"].items():
             lines.append(f"\nwhole 129-km adaptive plan, {solver}: {w['wall_time_s']:.1f} s, {w['ticks']} ticks, "

@@ -377,6 +377,41 @@ def test_iterations_cut_short_add_up_across_ticks(furka):
 
 
 
+def test_a_solve_cut_short_is_the_plan_when_the_steps_driven_first_keep_every_limit(furka, monkeypatch):
+    """
+    Two iterations a tick along the Furka's hairpins: a tick that does not converge uses its iterate (a real-time
+    iterate) when its first steps keep the dynamics and the exact acceleration bound, and IPOPT's fallback when not.
+    """
+    cfg = PlannerConfig(horizon_steps=N, solve_timeout_s=0.0, solver="sqp")
+    problems = _problems(furka, cfg, 30)
+    _, fg = rti.stage_functions(planner.sickness_params(cfg), 1.0)
+    a_max, k_rt = limits_from_config(cfg).a_max_mps2, rti.REAL_TIME_STAGES
+    opt = SpeedOptimizer(horizon_steps=N, solver="sqp")
+    real_time = []
+    for s0, x0, window in problems:
+        sol = _solve(opt, x0, window, cfg, max_iter=2)
+        if rti.REAL_TIME_ITERATE in sol.status:
+            real_time.append((x0, window))
+            assert sol.success and sol.solver_used == "sqp" and sol.fallback == "none", sol.status
+            ds, rho, rho_b, _ = window
+            for k in range(k_rt):  # the first steps: the model's own RK4 step, and a_t^2 + a_n^2 <= a_max^2
+                b = np.r_[sol.states[k, IX_V] ** 2, sol.states[k, 1:]]
+                nxt = fg(b, sol.j_mps3[k], 0.0, [rho[k], rho[k + 1], rho_b[k], ds[k], 0.0, 1.0],
+                         np.zeros(rti.N_W), a_max, cfg.susceptibility)[1]
+                np.testing.assert_allclose(np.asarray(nxt).ravel(), np.r_[sol.states[k + 1, IX_V] ** 2,
+                                                                          sol.states[k + 1, 1:]], atol=1e-6)
+                v, a_t = sol.states[k + 1, IX_V], sol.states[k + 1, IX_A]
+                assert a_t**2 + (v**2 * rho_b[k + 1]) ** 2 <= a_max**2 + TOL_PRIMAL
+                assert abs(sol.j_mps3[k]) <= cfg.j_max_mps3 + 1e-9
+    assert len(real_time) >= 5, f"only {len(real_time)} real-time iterates in {len(problems)} ticks"
+    # switched off, the same solves cut short go to IPOPT, which cannot finish in 2 iterations either
+    monkeypatch.setattr(rti, "REAL_TIME_STAGES", None)
+    opt = SpeedOptimizer(horizon_steps=N, solver="sqp")
+    off = [_solve(opt, x0, window, cfg, max_iter=2) for _, x0, window in problems]
+    assert not any(rti.REAL_TIME_ITERATE in sol.status for sol in off)
+    assert all("Solve_Succeeded" in sol.status for sol in off if sol.solver_used == "sqp")
+
+
 def test_ticks_within_a_step_keep_the_previous_nodes(furka, monkeypatch):
     """With the rule on, a 10 Hz tick a fraction of a step on keeps the nodes ahead, so the warm start lies on them."""
     monkeypatch.setattr(planner, "KEEP_NODES_SHARE", 0.1)

@@ -43,6 +43,7 @@ import numpy as np
 
 from ms_speed_planner.core import sickness as ms
 from ms_speed_planner.core.cost import WEIGHT_NAMES, StageWeights, stage_cost
+from ms_speed_planner.core import rti
 from ms_speed_planner.core.rti import N_STAGE_PAR, SQP_MAX_ITER, SqpSolver
 from ms_speed_planner.errors import SolverError
 from ms_speed_planner.core.vehicle import deceleration_profile
@@ -59,7 +60,7 @@ SLACK_WEIGHT = 1.0e4
 SHIFT_SPEED_TOLERANCE_MPS = 0.5
 """The previous plan serves as fallback when its speed at the current start is this close [m/s]."""
 SOLVERS = ("sqp", "ipopt")
-"""Solver names: the SQP with HPIPM (IPOPT when it does not converge), and IPOPT alone (the reference)."""
+"""Solver names: the SQP with HPIPM (IPOPT when it neither converges nor yields a real-time iterate), and IPOPT alone (the reference)."""
 IPOPT_ITER_CAP = 10**6
 """IPOPT's own max_iter; the per-solve limit is applied by the iteration callback."""
 IPOPT_TOLERANCES = {"tol": 1e-5, "constr_viol_tol": 1e-6, "acceptable_tol": 1e-4}
@@ -186,7 +187,7 @@ class SpeedOptimizer:
     horizon_steps : int
         Number of steps N of the horizon.
     solver : {"sqp", "ipopt"}
-        ``"sqp"``: SQP with HPIPM, IPOPT when it does not converge; ``"ipopt"``:
+        ``"sqp"``: SQP with HPIPM, IPOPT when it neither converges nor yields a real-time iterate; ``"ipopt"``:
         IPOPT alone, the reference (others tried: docs/performance.md).
     sickness : SicknessParams, optional
         UniPG parameters (susceptibility is a per-solve value, see :meth:`solve`).
@@ -340,7 +341,9 @@ class SpeedOptimizer:
             P [1].
         max_iter : int
             Iteration limit (0 forces a failure: the fallback is returned); the
-            SQP uses at most min(max_iter, rti.SQP_MAX_ITER) before IPOPT takes over.
+            SQP uses at most min(max_iter, rti.SQP_MAX_ITER); then its iterate is
+            the plan if its first steps keep every limit (a real-time iterate,
+            :data:`rti.REAL_TIME_STAGES`), and IPOPT takes over if not.
         timeout_s : float or None
             Wall-time limit of the solve [s]; None: none, the solve is bounded by
             iterations only (its result is then the same under any load).
@@ -501,6 +504,10 @@ class SpeedOptimizer:
             # one than the previous plan. Starting the next tick from it lets the iterations add up across
             # ticks (real-time iteration) instead of every tick restarting cold after a large change.
             if r["status"].startswith("Maximum_") and r["iterations"] > 0 and np.all(np.isfinite(out)):
+                if rti.REAL_TIME_STAGES is not None and r["feasible_steps"] >= rti.REAL_TIME_STAGES:
+                    # the steps driven before the next tick keep every limit: the tick uses the iterate
+                    status = f"{r['status']}: {rti.REAL_TIME_ITERATE}, its first {r['feasible_steps']} steps feasible"
+                    return (out, r["lam_g"], lam_x, 0.0), status, r["iterations"]
                 self._carry = {"table": out, "lam_g": r["lam_g"], "lam_x": lam_x, "ds": ds_m.copy()}
             return None, r["status"], r["iterations"]
         return (out, r["lam_g"], lam_x, float(np.max(z[sq.isg]))), r["status"], r["iterations"]

@@ -30,8 +30,10 @@ infeasibility and stationarity within :data:`TOL_PRIMAL` and
 :data:`TOL_STATIONARITY`).  Warm-started from the previous plan, one QP per
 tick usually suffices (a real-time iteration whose step was checked).  When
 it does not converge within its iterations (:data:`SQP_MAX_ITER`) or its QP
-calls (:data:`SQP_MAX_QP`), :class:`SqpSolver` reports failure and the caller
-falls back to IPOPT.
+calls (:data:`SQP_MAX_QP`), :class:`SqpSolver` reports failure and how many
+leading steps of its iterate keep the limits; the caller uses the iterate when
+the steps driven before the next tick do (a real-time iterate,
+:data:`REAL_TIME_STAGES`) and falls back to IPOPT otherwise.
 
 The per-stage functions (value, Jacobian and Lagrangian Hessian of one stage)
 are compiled to C once per machine and cached (:func:`compiled_stage_functions`);
@@ -72,6 +74,19 @@ SQP_MAX_ITER = 6
 """Iterations of one SQP solve before it gives up (the caller then runs IPOPT)."""
 SQP_MAX_QP = 8
 """QP calls of one SQP solve, regularisation retries included, before it gives up (docs/performance.md)."""
+REAL_TIME_STAGES: int | None = 2
+"""
+A solve cut short by its budget whose first this-many steps keep the exact constraints is a real-time iterate.
+
+Such an iterate is used as the tick's plan instead of handing the tick to
+IPOPT (Diehl's real-time iteration: the next tick goes on from it).  Its
+first steps, which the vehicle drives until the next tick and one more, keep
+the dynamics and the exact acceleration bound within :data:`TOL_PRIMAL` (no
+slack); further out it is not yet a plan.  None: off, every solve cut short
+goes to IPOPT (docs/performance.md, "Real-time iterates").
+"""
+REAL_TIME_ITERATE = "a real-time iterate"
+"""Marks the status of a solve whose plan is a real-time iterate (:data:`REAL_TIME_STAGES`)."""
 KEEP_FALLBACK_HESSIAN_AFTER = 2
 """After this many iterations in a row whose exact-Hessian QP failed, a solve stays at the Hessian that
 worked (docs/performance.md, "The sticky Hessian"); until then each iteration tries the exact one
@@ -607,9 +622,11 @@ class SqpSolver:
     def solve(self, *, x0i: np.ndarray, spar: np.ndarray, shared: tuple, lbz: np.ndarray, ubz: np.ndarray,
               z: np.ndarray, lam_g: np.ndarray, lam_z: np.ndarray, max_iter: int, deadline: float | None) -> dict:
         """
-        Run the SQP from (z, lam_g, lam_z); return a dict with x, lam_g, lam_x, ok, status, iterations.
+        Run the SQP from (z, lam_g, lam_z); return a dict with x, lam_g, lam_x, ok, status, iterations, feasible_steps.
 
         ``spar`` is (N_STAGE_PAR, n+1), ``shared`` = (w, a_max, P); ``lbz``/``ubz`` bound z.
+        ``feasible_steps`` counts the leading steps of x that keep the dynamics and
+        the exact acceleration bound (no slack) within :data:`TOL_PRIMAL`.
         """
         z = np.clip(z, lbz, ubz)
         self.b_spar[:] = spar.ravel(order="F")
@@ -731,5 +748,13 @@ class SqpSolver:
             # per cent an iteration once the primal had (stationarity 1e-3 after 6 iterations)
             self.b_lam_g[:] = self.o_lam_a
             self.b_lam_z[:] = self.o_lam_x
+        # the constraint values are those of z at every exit but a failed evaluation
+        feasible = 0 if status.startswith("evaluation failed") else self._feasible_steps(z)
         return {"x": z, "lam_g": self.b_lam_g.copy(), "lam_x": self.b_lam_z.copy(), "ok": ok, "status": status,
-                "iterations": it}
+                "iterations": it, "feasible_steps": feasible}
+
+    def _feasible_steps(self, z: np.ndarray) -> int:
+        """Return how many leading steps keep their dynamics gap and the exact acceleration bound at their end."""
+        bad = ((np.abs(self.o_g[self.rg]).max(axis=1) > TOL_PRIMAL)
+               | (self.o_g[self.ra] + z[self.isg] > TOL_PRIMAL))  # acc - sigma <= 0 is the relaxed bound
+        return int(np.argmax(bad)) if bad.any() else self.n
