@@ -102,9 +102,9 @@ class PlannerConfig:
                             lo=5, hi=400, read_only=True)
     step_time_s: float = _p(0.5, "Step of each optimisation in time units: ds = v0*step_time_s [s].",
                             lo=0.05, hi=5.0, read_only=True)
-    solver: str = _p("sqp", "NLP solver: sqp (SQP with HPIPM; a solve cut short uses its iterate when the steps driven first keep "
-                     "every limit, IPOPT otherwise) or ipopt "
-                     "(IPOPT alone, the reference); see docs/performance.md.", choices=SOLVER_NAMES, read_only=True)
+    solver: str = _p("sqp", "NLP solver: sqp (SQP with HPIPM; a solve cut short uses its iterate when the steps "
+                     "driven first keep every limit, IPOPT otherwise) or ipopt (IPOPT alone, the reference); "
+                     "see docs/performance.md.", choices=SOLVER_NAMES, read_only=True)
     max_iter: int = _p(200, "Iteration limit of one solve [1].", lo=0, hi=10000)
     solve_timeout_s: float = _p(0.08, "Wall-time limit of one solve [s]; past it the fallback is used; "
                                 "0: no wall-time limit, iterations only.", lo=0.0, hi=60.0)

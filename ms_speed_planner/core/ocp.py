@@ -504,11 +504,12 @@ class SpeedOptimizer:
             # one than the previous plan. Starting the next tick from it lets the iterations add up across
             # ticks (real-time iteration) instead of every tick restarting cold after a large change.
             if r["status"].startswith("Maximum_") and r["iterations"] > 0 and np.all(np.isfinite(out)):
+                self._carry = {"table": out, "lam_g": r["lam_g"], "lam_x": lam_x, "ds": ds_m.copy()}
                 if rti.REAL_TIME_STAGES is not None and r["feasible_steps"] >= rti.REAL_TIME_STAGES:
-                    # the steps driven before the next tick keep every limit: the tick uses the iterate
+                    # the steps driven before the next tick keep every limit: the tick uses the iterate (the
+                    # carry still serves if the caller's time limit discards it)
                     status = f"{r['status']}: {rti.REAL_TIME_ITERATE}, its first {r['feasible_steps']} steps feasible"
                     return (out, r["lam_g"], lam_x, 0.0), status, r["iterations"]
-                self._carry = {"table": out, "lam_g": r["lam_g"], "lam_x": lam_x, "ds": ds_m.copy()}
             return None, r["status"], r["iterations"]
         return (out, r["lam_g"], lam_x, float(np.max(z[sq.isg]))), r["status"], r["iterations"]
 

@@ -71,7 +71,7 @@ TOL_STATIONARITY = 1e-5
 QP_TOL = 1e-4
 """Largest accepted KKT residual of a QP solution (HPIPM's own status is not visible inside the step)."""
 SQP_MAX_ITER = 6
-"""Iterations of one SQP solve before it gives up (the caller then runs IPOPT)."""
+"""Iterations of one SQP solve before it gives up (the caller then uses its iterate or runs IPOPT)."""
 SQP_MAX_QP = 8
 """QP calls of one SQP solve, regularisation retries included, before it gives up (docs/performance.md)."""
 REAL_TIME_STAGES: int | None = 2
