@@ -139,6 +139,27 @@ def test_every_run_respects_the_constraints_and_stops(winding_runs, winding):
         assert result.solver_failures <= 0.02 * result.ticks, name
 
 
+def test_the_plan_counts_its_real_time_iterates(monkeypatch):
+    """With two SQP iterations a solve, ticks whose cut-short iterate was the plan are counted in summary.json."""
+    from ms_speed_planner.core import ocp, rti
+
+    monkeypatch.setattr(ocp, "SQP_MAX_ITER", 2)
+    seen = []
+    solve = SpeedOptimizer.solve
+
+    def counting(self, **kw):
+        sol = solve(self, **kw)
+        seen.append(rti.REAL_TIME_ITERATE in sol.status and sol.success)
+        return sol
+
+    monkeypatch.setattr(SpeedOptimizer, "solve", counting)
+    road = load_road(ROUTES / "alps_furka_pass_west.csv").slice(1500.0, 2100.0)
+    result = plan_route(road, PlannerConfig(solve_timeout_s=0.0))
+    assert result.summary()["real_time_iterates"] == result.real_time_iterates == sum(seen) > 0
+    assert result.solver_failures == 0, result.failure_status
+    assert_constraints(result, PlannerConfig())
+
+
 def test_plan_command_writes_profile_summary_and_plot(tmp_path, winding):
     route = write_route_csv(tmp_path / "road.csv", winding, 1500.0)
     out = tmp_path / "out"
@@ -146,7 +167,7 @@ def test_plan_command_writes_profile_summary_and_plot(tmp_path, winding):
                      "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
     for key in ("travel_time_s", "distance_m", "msi_max_pct", "msi_iso_max_pct", "msi_final_pct", "ticks",
-                "solver_failures", "max_constraint_violation"):
+                "solver_failures", "real_time_iterates", "max_constraint_violation"):
         assert key in summary
     assert set(summary["solve_ms"]) >= {"median", "p95", "max"}
     assert summary["config"]["c_ms"] == 10.0

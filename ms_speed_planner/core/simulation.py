@@ -26,6 +26,7 @@ import numpy as np
 from ms_speed_planner.config import PlannerConfig
 from ms_speed_planner.core.evaluation import ProfileEvaluation, evaluate_profile
 from ms_speed_planner.core.planner import sickness_params
+from ms_speed_planner.core.rti import REAL_TIME_ITERATE
 from ms_speed_planner.core.session import NS, Command, Odometry, PlannerSession, TickResult
 from ms_speed_planner.core.tracking import TrackingVehicle
 from ms_speed_planner.core.vehicle import final_stop_distance_m
@@ -63,6 +64,9 @@ class PlanResult:
         Largest excess over |a| <= a_max [m/s^2], |j| <= j_max [m/s^3] and the speed bounds [m/s].
     wall_time_s : float
         Wall time of the whole plan [s].
+    real_time_iterates : int
+        Solves cut short whose iterate was the plan, its first steps feasible
+        (:data:`ms_speed_planner.core.rti.REAL_TIME_STAGES`); counted among the solves that converged.
     """
 
     t_s: np.ndarray
@@ -82,6 +86,7 @@ class PlanResult:
     iterations: np.ndarray
     max_constraint_violation: float
     wall_time_s: float
+    real_time_iterates: int = 0
 
     @property
     def travel_time_s(self) -> float:
@@ -105,6 +110,7 @@ class PlanResult:
             "ticks": self.ticks,
             "solver_failures": self.solver_failures,
             "solver_failure_status": dict(self.failure_status),
+            "real_time_iterates": self.real_time_iterates,
             "solve_ms": {"median": float(np.median(ms_)), "p95": float(np.percentile(ms_, 95)),
                          "p99": float(np.percentile(ms_, 99)), "max": float(np.max(ms_))},
             "iterations_median": float(np.median(self.iterations)),
@@ -170,7 +176,7 @@ def plan_route(road: Road, config: PlannerConfig, *,
     vehicle = TrackingVehicle(road, s_m=0.0, v_mps=config.v_min_mps, a_max_mps2=config.a_max_mps2,
                               j_max_mps3=config.j_max_mps3)
     rows = []  # (t, s, v, a_t, a_n, j, rho)
-    solve_times, iters, failures = [], [], 0
+    solve_times, iters, failures, real_time = [], [], 0, 0
     failure_status: dict[str, int] = {}
     limit = max_ticks if max_ticks is not None else int(20 * length / (config.v_min_mps * big_t)) + 100
     violation = 0.0
@@ -197,6 +203,7 @@ def plan_route(road: Road, config: PlannerConfig, *,
             if not result.solver_success:
                 failures += 1
                 failure_status[result.solver_status] = failure_status.get(result.solver_status, 0) + 1
+            real_time += REAL_TIME_ITERATE in result.solver_status
         rho = float(road.curvature(min(s, length)))
         cmd = result.command
         if result.plan is not None:
@@ -241,7 +248,7 @@ def plan_route(road: Road, config: PlannerConfig, *,
                       failure_status=failure_status,
                       solve_time_s=np.array(solve_times), iterations=np.array(iters),
                       max_constraint_violation=max(violation, 0.0),
-                      wall_time_s=time.perf_counter() - wall0)
+                      wall_time_s=time.perf_counter() - wall0, real_time_iterates=real_time)
 
 
 # ================================================================================================
