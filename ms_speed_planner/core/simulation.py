@@ -66,7 +66,7 @@ class PlanResult:
         Wall time of the whole plan [s].
     real_time_iterates : int
         Solves cut short whose iterate was the plan, its first steps feasible
-        (:data:`ms_speed_planner.core.rti.REAL_TIME_STAGES`); counted among the solves that converged.
+        (:data:`ms_speed_planner.core.rti.REAL_TIME_STAGES`); they count as successful solves, not as failures.
     """
 
     t_s: np.ndarray
