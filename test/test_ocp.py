@@ -355,7 +355,7 @@ def test_external_speed_limit_bounds_the_whole_plan(routes):
 def test_iterations_cut_short_add_up_across_ticks(furka):
     """
     After a 1000x jump in C_MS each tick's few iterations start where the last stopped (the published plan
-    is the fallback meanwhile) until the plan converges to the one a full solve gives.
+    is a real-time iterate or the fallback meanwhile) until the plan converges to the one a full solve gives.
     """
     low = PlannerConfig(cost="ms", c_ms=0.05, horizon_steps=N, solve_timeout_s=0.0, solver="sqp")
     high = low.replace(c_ms=50.0)
@@ -368,10 +368,11 @@ def test_iterations_cut_short_add_up_across_ticks(furka):
     assert _solve(opt, x0, window, low).success
     for tick in range(15):
         sol = _solve(opt, x0, window, high, max_iter=2, warm_shift=0.0)
-        if sol.success:
+        if sol.success and rti.REAL_TIME_ITERATE not in sol.status:
             break
-        assert sol.fallback == "shifted" and "Maximum_Iterations_Exceeded" in sol.status
-    assert sol.success, "2 iterations per tick never reached the plan"
+        assert "Maximum_Iterations_Exceeded" in sol.status
+        assert sol.fallback == "shifted" or rti.REAL_TIME_ITERATE in sol.status, sol.status
+    assert sol.success and "Solve_Succeeded" in sol.status, "2 iterations per tick never reached the plan"
     assert tick > 0  # the limit was binding: the first tick could not converge
     np.testing.assert_allclose(sol.v_mps, reference.v_mps, atol=1e-6)
 
@@ -399,9 +400,9 @@ def test_a_solve_cut_short_is_the_plan_when_the_steps_driven_first_keep_every_li
                 nxt = fg(b, sol.j_mps3[k], 0.0, [rho[k], rho[k + 1], rho_b[k], ds[k], 0.0, 1.0],
                          np.zeros(rti.N_W), a_max, cfg.susceptibility)[1]
                 np.testing.assert_allclose(np.asarray(nxt).ravel(), np.r_[sol.states[k + 1, IX_V] ** 2,
-                                                                          sol.states[k + 1, 1:]], atol=1e-6)
+                                                                          sol.states[k + 1, 1:]], atol=rti.TOL_REAL_TIME)
                 v, a_t = sol.states[k + 1, IX_V], sol.states[k + 1, IX_A]
-                assert a_t**2 + (v**2 * rho_b[k + 1]) ** 2 <= a_max**2 + TOL_PRIMAL
+                assert a_t**2 + (v**2 * rho_b[k + 1]) ** 2 <= a_max**2 + rti.TOL_REAL_TIME
                 assert abs(sol.j_mps3[k]) <= cfg.j_max_mps3 + 1e-9
     assert len(real_time) >= 5, f"only {len(real_time)} real-time iterates in {len(problems)} ticks"
     # switched off, the same solves cut short go to IPOPT, which cannot finish in 2 iterations either

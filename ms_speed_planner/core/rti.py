@@ -81,9 +81,17 @@ A solve cut short by its budget whose first this-many steps keep the exact const
 Such an iterate is used as the tick's plan instead of handing the tick to
 IPOPT (Diehl's real-time iteration: the next tick goes on from it).  Its
 first steps, which the vehicle drives until the next tick and one more, keep
-the dynamics and the exact acceleration bound within :data:`TOL_PRIMAL` (no
-slack); further out it is not yet a plan.  None: off, every solve cut short
+the dynamics and the exact acceleration bound within :data:`TOL_REAL_TIME`
+(no slack); further out it is not yet a plan.  None: off, every solve cut short
 goes to IPOPT (docs/performance.md, "Real-time iterates").
+"""
+TOL_REAL_TIME = 1e-4
+"""
+Largest dynamics gap and exact acceleration-bound excess of a real-time iterate's leading steps.
+
+A hundred times :data:`TOL_PRIMAL`: a speed error below 5e-5 m/s at v_min,
+1e-4 m/s^2 in acceleration, 1e-4 pt of MSI; IPOPT's own acceptable
+constraint violation is 1e-2 (docs/performance.md, "A real-time tolerance").
 """
 REAL_TIME_ITERATE = "a real-time iterate"
 """Marks the status of a solve whose plan is a real-time iterate (:data:`REAL_TIME_STAGES`)."""
@@ -626,7 +634,7 @@ class SqpSolver:
 
         ``spar`` is (N_STAGE_PAR, n+1), ``shared`` = (w, a_max, P); ``lbz``/``ubz`` bound z.
         ``feasible_steps`` counts the leading steps of x that keep the dynamics and
-        the exact acceleration bound (no slack) within :data:`TOL_PRIMAL`.
+        the exact acceleration bound (no slack) within :data:`TOL_REAL_TIME`.
         """
         z = np.clip(z, lbz, ubz)
         self.b_spar[:] = spar.ravel(order="F")
@@ -754,7 +762,7 @@ class SqpSolver:
                 "iterations": it, "feasible_steps": feasible}
 
     def _feasible_steps(self, z: np.ndarray) -> int:
-        """Return how many leading steps keep their dynamics gap and the exact acceleration bound at their end."""
-        bad = ((np.abs(self.o_g[self.rg]).max(axis=1) > TOL_PRIMAL)
-               | (self.o_g[self.ra] + z[self.isg] > TOL_PRIMAL))  # acc - sigma <= 0 is the relaxed bound
+        """Return how many leading steps keep their dynamics gap and the exact acceleration bound at their end (:data:`TOL_REAL_TIME`)."""
+        bad = ((np.abs(self.o_g[self.rg]).max(axis=1) > TOL_REAL_TIME)
+               | (self.o_g[self.ra] + z[self.isg] > TOL_REAL_TIME))  # acc - sigma <= 0 is the relaxed bound
         return int(np.argmax(bad)) if bad.any() else self.n
