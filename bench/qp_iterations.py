@@ -59,7 +59,7 @@ def count_iterations() -> list:
             return run
 
         for (convexified, accurate), (buf, evaluate) in list(self._steps.items()):
-            qp = self.qp_accurate if accurate else self.qp
+            qp = self.qp_accurate if accurate else self.qp if convexified else self.qp_exact
             self._steps[convexified, accurate] = (buf, counted(evaluate, buf, convexified, qp))
 
     rti.SqpSolver.__init__ = init_counting

@@ -119,6 +119,14 @@ REG_WEIGHT = np.ones(N_XS + 2)
 """Weight of the regularisation per stage variable (x, j, sigma); tried: controls only, b scaled down (docs/performance.md)."""
 HPIPM_OPTIONS = {"mode": "speed", "iter_max": 50, "mu0": 1e2, "res_m_max": 1e-6}
 """HPIPM's options: its initial barrier and complementarity tolerance cut its iterations by about a third on passes (docs/performance.md)."""
+HPIPM_EXACT_ITER_MAX = 25
+"""
+HPIPM's iteration limit in the QP with the Lagrangian's own Hessian (exact or regularised; its other options are :data:`HPIPM_OPTIONS`).
+
+Where that QP is indefinite, HPIPM runs to its limit before the convexified
+QP takes over; half the usual limit halves that cost, and the QPs it would
+still have solved go to the convexified QP (docs/performance.md, "A real-time tolerance").
+"""
 HPIPM_ACCURATE_ITER_MAX = 200
 """
 HPIPM's iteration limit in the accurate QP (its other options are :data:`HPIPM_OPTIONS`).
@@ -280,8 +288,10 @@ class SqpSolver:
     compile : bool
         Compile the stage functions to C (cached); False runs them in CasADi's VM.
     hpipm_options : dict, optional
-        HPIPM's options (default :data:`HPIPM_OPTIONS`); the accurate QP takes
-        them with ``iter_max`` :data:`HPIPM_ACCURATE_ITER_MAX`.
+        HPIPM's options (default :data:`HPIPM_OPTIONS`); the QP with the exact
+        or regularised Hessian takes them with ``iter_max``
+        :data:`HPIPM_EXACT_ITER_MAX`, the accurate QP with
+        :data:`HPIPM_ACCURATE_ITER_MAX`.
 
     Attributes
     ----------
@@ -396,6 +406,8 @@ class SqpSolver:
         opts = {"N": n + 1, "nx": nx + [0], "nu": nu + [0], "ng": ng + [0], "error_on_fail": False, "hpipm": hpipm}
         blasfeo.select()  # before HPIPM is loaded: it binds to the first BLASFEO in the process
         self.qp = ca.conic("ms_qp", "hpipm", {"h": self.Hsp, "a": self.Jsp}, opts)
+        self.qp_exact = ca.conic("ms_qp_exact", "hpipm", {"h": self.Hsp, "a": self.Jsp},
+                                 {**opts, "hpipm": {**hpipm, "iter_max": HPIPM_EXACT_ITER_MAX}})
         self.qp_accurate = ca.conic("ms_qp_accurate", "hpipm", {"h": self.Hsp, "a": self.Jsp},
                                     {**opts, "hpipm": {**hpipm, "iter_max": HPIPM_ACCURATE_ITER_MAX}})
         self.accurate_share = ACCURATE_SHARE
@@ -423,7 +435,9 @@ class SqpSolver:
         viol = ca.sum1(ca.fabs(eqm * g)) + ca.sum1(ca.fmax((1 - eqm) * g, 0))
         self._lin = ca.Function("ms_sqp_lin", [X, jv, sv, spar, w, amax, psus, lam_g, lam_z],
                                 [f, g, stat, primal, viol, grad, jnz, ca.vec(hs)[hsrc.tolist()]])
-        step_fns = {False: self._step_function(self.qp, eqm), True: self._step_function(self.qp_accurate, eqm)}
+        accurate_fn = self._step_function(self.qp_accurate, eqm)
+        step_fns = {(False, False): self._step_function(self.qp_exact, eqm), (True, False): self._step_function(self.qp, eqm),
+                    (False, True): accurate_fn, (True, True): accurate_fn}
         cost_t, xn_t, acc_t = fg.map(n + 1, "serial")(X, jv, sv, spar, *shared)
         g_t = self._constraints(X, xn_t, acc_t)
         self._merit = ca.Function("ms_sqp_merit", [X, jv, sv, spar, w, amax, psus],
@@ -443,14 +457,14 @@ class SqpSolver:
         self._lin_buf, self._lin_eval = self._bind(self._lin, [
             self.b_X, self.b_j, self.b_s, self.b_spar, self.b_w, self.b_amax, self.b_p, self.b_lam_g, self.b_lam_z],
             [self.o_f, self.o_g, self.o_stat, self.o_primal, self.o_viol, self.o_grad, self.o_jnz, self.o_hnz])
-        # the QP with the Hessian in o_hnz (+ reg), and the convexified QP (:meth:`_convexify`) with its own
-        # Hessian and gradient; each with HPIPM's usual options and with the accurate ones
+        # the QP with the Hessian in o_hnz (+ reg; HPIPM_EXACT_ITER_MAX), and the convexified QP (:meth:`_convexify`)
+        # with its own Hessian and gradient (HPIPM's usual options); each also with the accurate ones
         self.c_hnz, self.c_grad, self.c_reg = np.zeros(self.Hsp.nnz()), np.zeros(self.nz), np.zeros(1)
         step_out = [self.o_gd, self.o_qpres, self.o_d, self.o_lam_a, self.o_lam_x, self.o_curv]
         exact_in = [self.o_g, self.o_grad, self.o_jnz, self.o_hnz, self.b_dlb, self.b_dub, self.b_reg]
         convex_in = [self.o_g, self.c_grad, self.o_jnz, self.c_hnz, self.b_dlb, self.b_dub, self.c_reg]
         self._steps = {(convex, accurate): self._bind(fn, convex_in if convex else exact_in, step_out)
-                       for convex in (False, True) for accurate, fn in step_fns.items()}
+                       for (convex, accurate), fn in step_fns.items()}
         self._moved = np.zeros((n + 1, N_XS, N_XS))  # curvature moved from stage k's states to stage k-1
         wv = np.arange(N_XS + 1)  # stage variables x, j (the slack has no curvature)
         self._hpos_w = self._hpos[:, wv[:, None], wv[None, :]]  # (n+1, 9, 9), -1: no variable
