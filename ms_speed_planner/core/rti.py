@@ -121,11 +121,12 @@ HPIPM_OPTIONS = {"mode": "speed", "iter_max": 50, "mu0": 1e2, "res_m_max": 1e-6}
 """HPIPM's options: its initial barrier and complementarity tolerance cut its iterations by about a third on passes (docs/performance.md)."""
 HPIPM_EXACT_ITER_MAX = 25
 """
-HPIPM's iteration limit in the QP with the Lagrangian's own Hessian (exact or regularised; its other options are :data:`HPIPM_OPTIONS`).
+HPIPM's iteration limit in the QP with the Lagrangian's own Hessian, exact or regularised.
 
-Where that QP is indefinite, HPIPM runs to its limit before the convexified
-QP takes over; half the usual limit halves that cost, and the QPs it would
-still have solved go to the convexified QP (docs/performance.md, "A real-time tolerance").
+Its other options are :data:`HPIPM_OPTIONS`.  Where that QP is indefinite,
+HPIPM runs to its limit before the convexified QP takes over; half the usual
+limit halves that cost, and the QPs it would still have solved go to the
+convexified QP (docs/performance.md, "A real-time tolerance").
 """
 HPIPM_ACCURATE_ITER_MAX = 200
 """
@@ -436,7 +437,8 @@ class SqpSolver:
         self._lin = ca.Function("ms_sqp_lin", [X, jv, sv, spar, w, amax, psus, lam_g, lam_z],
                                 [f, g, stat, primal, viol, grad, jnz, ca.vec(hs)[hsrc.tolist()]])
         accurate_fn = self._step_function(self.qp_accurate, eqm)
-        step_fns = {(False, False): self._step_function(self.qp_exact, eqm), (True, False): self._step_function(self.qp, eqm),
+        step_fns = {(False, False): self._step_function(self.qp_exact, eqm),
+                    (True, False): self._step_function(self.qp, eqm),
                     (False, True): accurate_fn, (True, True): accurate_fn}
         cost_t, xn_t, acc_t = fg.map(n + 1, "serial")(X, jv, sv, spar, *shared)
         g_t = self._constraints(X, xn_t, acc_t)
@@ -776,7 +778,7 @@ class SqpSolver:
                 "iterations": it, "feasible_steps": feasible}
 
     def _feasible_steps(self, z: np.ndarray) -> int:
-        """Return how many leading steps keep their dynamics gap and the exact acceleration bound at their end (:data:`TOL_REAL_TIME`)."""
+        """Return how many leading steps keep their dynamics gap and exact acceleration bound (:data:`TOL_REAL_TIME`)."""
         bad = ((np.abs(self.o_g[self.rg]).max(axis=1) > TOL_REAL_TIME)
                | (self.o_g[self.ra] + z[self.isg] > TOL_REAL_TIME))  # acc - sigma <= 0 is the relaxed bound
         return int(np.argmax(bad)) if bad.any() else self.n
