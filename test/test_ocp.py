@@ -468,15 +468,19 @@ def test_sqp_converges_itself_when_cruising_at_the_speed_bound(routes, monkeypat
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("accurate_share", [rti.ACCURATE_SHARE, np.inf], ids=["accurate-qp", "never-accurate"])
-def test_sqp_does_not_stall_at_a_feasible_point(routes, monkeypatch, accurate_share):
+@pytest.mark.parametrize("accurate_share, ric_alg", [(rti.ACCURATE_SHARE, rti.EXACT_RIC_ALG), (np.inf, None)],
+                         ids=["accurate-qp", "never-accurate-square-root"])
+def test_sqp_does_not_stall_at_a_feasible_point(routes, monkeypatch, accurate_share, ric_alg):
     """
     At a feasible iterate the stationarity falls no lower than the QP's own residual.
 
-    At 2 Hz on the first 7 km of the A1, QPs solved within HPIPM's 50 iterations left the SQP feasible to 1e-13
-    with a stationarity stuck at 1.2e-5 to 5e-5 (the tolerance is 1e-5), and IPOPT took over.  The accurate
-    QP removes those stalls; without it (``inf``) they are back, which shows the test can fail.
+    At 2 Hz on the first 7 km of the A1, QPs solved within HPIPM's 50 iterations (the square-root recursion,
+    CasADi's interface) left the SQP feasible to 1e-13 with a stationarity stuck at 1.2e-5 to 5e-5 (the
+    tolerance is 1e-5), and IPOPT took over.  The accurate QP removed those stalls; without it, and on
+    CasADi's interface, they are back, which shows the test can fail.  (With the classical recursion and 25
+    HPIPM iterations for the exact QP they were back too, at the accurate QP's 200.)
     """
+    monkeypatch.setattr(rti, "EXACT_RIC_ALG", ric_alg)
     road = routes.road("a1_s_firenze_arezzo_chiusi").slice(0.0, 8000.0)
     cfg = PlannerConfig(solve_timeout_s=0.0, solver="sqp")
     hp = HorizonPlanner(road, cfg)

@@ -53,8 +53,10 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
+import scipy.sparse
 
 from ms_speed_planner.core import blasfeo
+from ms_speed_planner.core.hpipm import RiccatiQp
 from ms_speed_planner.core import sickness as ms
 from ms_speed_planner.core.cost import WEIGHT_NAMES, stage_cost
 
@@ -119,14 +121,26 @@ REG_WEIGHT = np.ones(N_XS + 2)
 """Weight of the regularisation per stage variable (x, j, sigma); tried: controls only, b scaled down (docs/performance.md)."""
 HPIPM_OPTIONS = {"mode": "speed", "iter_max": 50, "mu0": 1e2, "res_m_max": 1e-6}
 """HPIPM's options: its initial barrier and complementarity tolerance cut its iterations by about a third on passes (docs/performance.md)."""
-HPIPM_EXACT_ITER_MAX = 25
+HPIPM_EXACT_ITER_MAX = 50
 """
 HPIPM's iteration limit in the QP with the Lagrangian's own Hessian, exact or regularised.
 
-Its other options are :data:`HPIPM_OPTIONS`.  Where that QP is indefinite,
-HPIPM runs to its limit before the convexified QP takes over; half the usual
-limit halves that cost, and the QPs it would still have solved go to the
-convexified QP (docs/performance.md, "A real-time tolerance").
+Its other options are :data:`HPIPM_OPTIONS`.  With the square-root recursion
+(:data:`EXACT_RIC_ALG` 1 or None) an indefinite QP runs to this limit before
+the convexified QP takes over, and 25 halved that cost (docs/performance.md,
+"A real-time tolerance"); with the classical one few QPs fail, and 25 left
+the A1's SQP stalled at feasible points ("HPIPM's classical Riccati recursion").
+"""
+EXACT_RIC_ALG: int | None = 0
+"""
+HPIPM's Riccati recursion for the QP with the Lagrangian's own Hessian: 0 classical, 1 square root, None CasADi's interface.
+
+The SQP's exact Hessian is indefinite in every stage block; the square-root
+recursion (the only one CasADi's ``conic("hpipm")`` reaches) needs each
+stage block with its cost-to-go positive definite, the classical one only
+the reduced Hessian (:mod:`ms_speed_planner.core.hpipm`; docs/performance.md,
+"HPIPM's classical Riccati recursion").  The convexified QP's blocks are
+positive definite, and it stays with CasADi's interface.
 """
 HPIPM_ACCURATE_ITER_MAX = 200
 """
@@ -467,6 +481,10 @@ class SqpSolver:
         convex_in = [self.o_g, self.c_grad, self.o_jnz, self.c_hnz, self.b_dlb, self.b_dub, self.c_reg]
         self._steps = {(convex, accurate): self._bind(fn, convex_in if convex else exact_in, step_out)
                        for (convex, accurate), fn in step_fns.items()}
+        if EXACT_RIC_ALG is not None:
+            for accurate, iter_max in ((False, HPIPM_EXACT_ITER_MAX), (True, HPIPM_ACCURATE_ITER_MAX)):
+                step = _RiccatiStep(self, {**hpipm, "iter_max": iter_max}, EXACT_RIC_ALG)
+                self._steps[False, accurate] = (step, step.run)
         self._moved = np.zeros((n + 1, N_XS, N_XS))  # curvature moved from stage k's states to stage k-1
         wv = np.arange(N_XS + 1)  # stage variables x, j (the slack has no curvature)
         self._hpos_w = self._hpos[:, wv[:, None], wv[None, :]]  # (n+1, 9, 9), -1: no variable
@@ -782,3 +800,98 @@ class SqpSolver:
         bad = ((np.abs(self.o_g[self.rg]).max(axis=1) > TOL_REAL_TIME)
                | (self.o_g[self.ra] + z[self.isg] > TOL_REAL_TIME))  # acc - sigma <= 0 is the relaxed bound
         return int(np.argmax(bad)) if bad.any() else self.n
+
+
+_SNAP = 1e-9
+"""A step within this of a bound whose multiplier is active is put on the bound (:class:`_RiccatiStep`)."""
+
+
+class _RiccatiStep:
+    """
+    The SQP's step with the exact (or regularised) Hessian through :class:`~ms_speed_planner.core.hpipm.RiccatiQp`.
+
+    Reads the linearisation's buffers of an :class:`SqpSolver` and writes the
+    same outputs as its CasADi step function (``o_gd``, ``o_qpres``, ``o_d``,
+    ``o_lam_a``, ``o_lam_x``, ``o_curv``): the QP in HPIPM's stage form
+    (stage k: states x_k, controls (j_k, sigma_k); dynamics rows as
+    x_{k+1} = A x_k + B u_k + gap_k; the acceleration bound as a general row),
+    its solution and multipliers in CasADi's conventions, and the same check
+    of the solution.  ``ret()`` is 0 when HPIPM reports success.
+    """
+
+    def __init__(self, sq: SqpSolver, options: dict, ric_alg: int) -> None:
+        n, col = sq.n, sq.col
+        self.sq = sq
+        u_of = [[N_XS]] + [[N_XS, N_XS + 1]] * (n - 1) + [[N_XS + 1]]  # stage 0: j_0; stage n: sigma_n
+        xc = [col[k, :N_XS] if k > 0 else np.zeros(0, int) for k in range(n + 1)]
+        uc = [col[k, u_of[k]] for k in range(n + 1)]
+        nx, nu = [len(x) for x in xc], [len(u) for u in uc]
+        self.qp = RiccatiQp(nx, nu, [0] + [1] * n, [[]] + [[IX_B]] * n, [list(range(m)) for m in nu],
+                            options=options, ric_alg=ric_alg)
+        h_at = {(r, c): e for e, (r, c) in enumerate(zip(sq.Hsp.row(), sq.Hsp.get_col()))}
+        j_at = {(r, c): e for e, (r, c) in enumerate(zip(sq.Jsp.row(), sq.Jsp.get_col()))}
+        h_none, j_none = sq.Hsp.nnz(), sq.Jsp.nnz()  # the zero appended to the nonzeros
+
+        def hmap(rows_of, cols_of):  # column-major stage blocks of H
+            return np.array([h_at.get((r, c), h_none) for k in range(n + 1)
+                             for c in cols_of[k] for r in rows_of[k]], dtype=int)
+
+        def jmap(rows_of, cols_of, stages):
+            return np.array([j_at.get((r, c), j_none) for k in stages for c in cols_of[k] for r in rows_of[k]],
+                            dtype=int)
+
+        gap_rows = {k: sq.rg[k] for k in range(n)}
+        acc_rows = {k: [sq.ra[k - 1]] for k in range(1, n + 1)}
+        self.m_q, self.m_s, self.m_r = hmap(xc, xc), hmap(uc, xc), hmap(uc, uc)
+        self.m_a = jmap(gap_rows, xc, range(n))
+        self.m_b = jmap(gap_rows, uc, range(n))
+        self.m_c, self.m_d = jmap(acc_rows, xc, range(1, n + 1)), jmap(acc_rows, uc, range(1, n + 1))
+        self.c_x, self.c_u = np.concatenate(xc), np.concatenate(uc)
+        self.r_gap, self.r_acc = sq.rg.ravel(), sq.ra
+        self.c_bx = col[1:, IX_B]
+        # the box multipliers come stage by stage, controls first: where each goes in lam_x
+        self.c_lam = np.concatenate([np.r_[uc[k], xc[k][:1]] for k in range(n + 1)])
+        self.h_rows, self.h_ptr = np.array(sq.Hsp.row()), np.array(sq.Hsp.colind())
+        self.j_rows, self.j_ptr = np.array(sq.Jsp.row()), np.array(sq.Jsp.colind())
+        self.hs, self.js = np.zeros(h_none + 1), np.zeros(j_none + 1)
+        self.status = 0
+
+    def ret(self) -> int:
+        """HPIPM's status of the last solve (0: solved)."""
+        return self.status
+
+    def run(self) -> None:
+        """Solve the step's QP at the SqpSolver's current linearisation."""
+        sq, qp, f = self.sq, self.qp, self.qp.field
+        hs, js = self.hs, self.js
+        hs[:-1] = sq.o_hnz + sq.b_reg[0] * sq.reg_diag
+        js[:-1] = sq.o_jnz
+        g, grad = sq.o_g, sq.o_grad
+        f("Q")[:], f("S")[:], f("R")[:] = hs[self.m_q], hs[self.m_s], hs[self.m_r]
+        f("q")[:], f("r")[:] = grad[self.c_x], grad[self.c_u]
+        f("A")[:], f("B")[:], f("b")[:] = js[self.m_a], js[self.m_b], g[self.r_gap]
+        f("C")[:], f("D")[:] = js[self.m_c], js[self.m_d]
+        f("lg")[:], f("ug")[:] = -np.inf, -g[self.r_acc]
+        f("lbx")[:], f("ubx")[:] = sq.b_dlb[self.c_bx], sq.b_dub[self.c_bx]
+        f("lbu")[:], f("ubu")[:] = sq.b_dlb[self.c_u], sq.b_dub[self.c_u]
+        self.status, _ = qp.solve()
+        d, lam_a, lam_x = sq.o_d, sq.o_lam_a, sq.o_lam_x
+        d[self.c_x], d[self.c_u] = f("x"), f("u")
+        lam_x[:] = 0.0
+        lam_x[self.c_lam] = f("lam_ub") - f("lam_lb")
+        # an interior point leaves an active bound a little inside (its complementarity tolerance over the
+        # multiplier: 1e-11 for a slack held at 0 by the 1e4 of its weight); snapped onto it, so that the
+        # slacks' cost does not rise by that much at every node and break the merit's descent near a solution
+        lo = (lam_x < 0.0) & (d - sq.b_dlb < _SNAP)
+        hi = (lam_x > 0.0) & (sq.b_dub - d < _SNAP)
+        d[lo], d[hi] = sq.b_dlb[lo], sq.b_dub[hi]
+        lam_a[self.r_gap] = f("pi")
+        lam_a[self.r_acc] = f("lam_ug") - f("lam_lg")
+        H = scipy.sparse.csc_matrix((hs[:-1], self.h_rows, self.h_ptr), shape=(sq.nz, sq.nz))
+        J = scipy.sparse.csc_matrix((js[:-1], self.j_rows, self.j_ptr), shape=(sq.ng, sq.nz))
+        hd = H @ d
+        lin = g + J @ d
+        sq.o_gd[0] = grad @ d
+        sq.o_qpres[0] = max(np.abs(hd + grad + J.T @ lam_a + lam_x).max(),
+                            np.abs(lin[sq.eq]).max(), max(lin[~sq.eq].max(), 0.0))
+        sq.o_curv[0] = d @ hd
