@@ -17,7 +17,10 @@ slacks are 0 and the solution is the exact one.
 
 Each iteration linearises the problem at the current point (exact Hessian of
 the Lagrangian), solves one QP with HPIPM and takes a step on the L1 merit
-function.  When HPIPM fails on that QP or returns a saddle point, the QP is
+function.  The QP with the exact Hessian goes to HPIPM's classical Riccati
+recursion through its C API (:mod:`ms_speed_planner.core.hpipm`,
+:data:`EXACT_RIC_ALG`), which needs only the reduced Hessian positive
+definite; the convexified QP goes through CasADi's ``conic("hpipm")``.  When HPIPM fails on that QP or returns a saddle point, the QP is
 convexified stage by stage (:meth:`SqpSolver._convexify`) and solved again;
 after :data:`KEEP_FALLBACK_HESSIAN_AFTER` such iterations in a row, the
 solve stays at the Hessian that worked.  While the last convexification
