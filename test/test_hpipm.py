@@ -65,7 +65,7 @@ def test_the_classical_recursion_solves_exact_qps_that_the_square_root_one_fails
     opt = SpeedOptimizer(horizon_steps=cfg.horizon_steps, solver="sqp")
     sq = opt._sqp
     casadi_step = _casadi_exact(sq)
-    classical = rti._RiccatiStep(sq, {**rti.HPIPM_OPTIONS, "iter_max": rti.HPIPM_EXACT_ITER_MAX}, 0)
+    classical = rti._RiccatiStep(sq, dict(rti.HPIPM_OPTIONS), 0)
 
     def passed(step):
         buf, evaluate = step

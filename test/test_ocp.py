@@ -446,8 +446,15 @@ def test_ticks_within_a_step_keep_the_previous_nodes(furka, monkeypatch):
     np.testing.assert_array_equal(runs[0], runs[1])
 
 
-def test_sqp_converges_itself_when_cruising_at_the_speed_bound(routes, monkeypatch):
-    """At v_max on a motorway the merit function alone stalled the SQP near the solution (IPOPT took over)."""
+@pytest.mark.parametrize("ric_alg", [None, 0], ids=["casadi", "classical"])
+def test_sqp_converges_itself_when_cruising_at_the_speed_bound(routes, monkeypatch, ric_alg):
+    """
+    At v_max on a motorway the merit function alone stalled the SQP near the solution (IPOPT took over).
+
+    With the classical recursion an interior point's slacks 1e-11 off their bound did the same until active
+    bounds were snapped (``rti._SNAP``).
+    """
+    monkeypatch.setattr(rti, "EXACT_RIC_ALG", ric_alg)
     monkeypatch.setattr(planner, "KEEP_NODES_SHARE", 0.1)  # the kept nodes, where the stalls were found
     road = routes.road("a16_e_baiano_avellino").slice(0.0, 3000.0)
     cfg = PlannerConfig(solve_timeout_s=0.0, solver="sqp")
@@ -468,8 +475,8 @@ def test_sqp_converges_itself_when_cruising_at_the_speed_bound(routes, monkeypat
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("accurate_share, ric_alg", [(rti.ACCURATE_SHARE, rti.EXACT_RIC_ALG), (np.inf, None)],
-                         ids=["accurate-qp", "never-accurate-square-root"])
+@pytest.mark.parametrize("accurate_share, ric_alg", [(rti.ACCURATE_SHARE, None), (rti.ACCURATE_SHARE, 0), (np.inf, None)],
+                         ids=["accurate-qp", "accurate-qp-classical", "never-accurate"])
 def test_sqp_does_not_stall_at_a_feasible_point(routes, monkeypatch, accurate_share, ric_alg):
     """
     At a feasible iterate the stationarity falls no lower than the QP's own residual.
@@ -477,8 +484,8 @@ def test_sqp_does_not_stall_at_a_feasible_point(routes, monkeypatch, accurate_sh
     At 2 Hz on the first 7 km of the A1, QPs solved within HPIPM's 50 iterations (the square-root recursion,
     CasADi's interface) left the SQP feasible to 1e-13 with a stationarity stuck at 1.2e-5 to 5e-5 (the
     tolerance is 1e-5), and IPOPT took over.  The accurate QP removed those stalls; without it, and on
-    CasADi's interface, they are back, which shows the test can fail.  (With the classical recursion and 25
-    HPIPM iterations for the exact QP they were back too, at the accurate QP's 200.)
+    CasADi's interface, they are back, which shows the test can fail.  The classical recursion
+    (``rti.EXACT_RIC_ALG`` 0) has none either; with 25 HPIPM iterations for its exact QP it had.
     """
     monkeypatch.setattr(rti, "EXACT_RIC_ALG", ric_alg)
     road = routes.road("a1_s_firenze_arezzo_chiusi").slice(0.0, 8000.0)

@@ -17,10 +17,9 @@ slacks are 0 and the solution is the exact one.
 
 Each iteration linearises the problem at the current point (exact Hessian of
 the Lagrangian), solves one QP with HPIPM and takes a step on the L1 merit
-function.  The QP with the exact Hessian goes to HPIPM's classical Riccati
-recursion through its C API (:mod:`ms_speed_planner.core.hpipm`,
-:data:`EXACT_RIC_ALG`), which needs only the reduced Hessian positive
-definite; the convexified QP goes through CasADi's ``conic("hpipm")``.  When HPIPM fails on that QP or returns a saddle point, the QP is
+function.  Both QPs go through CasADi's ``conic("hpipm")``; the one with the
+exact Hessian can go to HPIPM's classical Riccati recursion through its C
+API instead (:mod:`ms_speed_planner.core.hpipm`, :data:`EXACT_RIC_ALG`).  When HPIPM fails on that QP or returns a saddle point, the QP is
 convexified stage by stage (:meth:`SqpSolver._convexify`) and solved again;
 after :data:`KEEP_FALLBACK_HESSIAN_AFTER` such iterations in a row, the
 solve stays at the Hessian that worked.  While the last convexification
@@ -124,26 +123,31 @@ REG_WEIGHT = np.ones(N_XS + 2)
 """Weight of the regularisation per stage variable (x, j, sigma); tried: controls only, b scaled down (docs/performance.md)."""
 HPIPM_OPTIONS = {"mode": "speed", "iter_max": 50, "mu0": 1e2, "res_m_max": 1e-6}
 """HPIPM's options: its initial barrier and complementarity tolerance cut its iterations by about a third on passes (docs/performance.md)."""
-HPIPM_EXACT_ITER_MAX = 50
+HPIPM_EXACT_ITER_MAX = 25
 """
-HPIPM's iteration limit in the QP with the Lagrangian's own Hessian, exact or regularised.
+HPIPM's iteration limit in the QP with the Lagrangian's own Hessian, exact or regularised, on the square-root recursion.
 
-Its other options are :data:`HPIPM_OPTIONS`.  With the square-root recursion
-(:data:`EXACT_RIC_ALG` 1 or None) an indefinite QP runs to this limit before
-the convexified QP takes over, and 25 halved that cost (docs/performance.md,
-"A real-time tolerance"); with the classical one few QPs fail, and 25 left
-the A1's SQP stalled at feasible points ("HPIPM's classical Riccati recursion").
+Its other options are :data:`HPIPM_OPTIONS`.  There an indefinite QP runs to
+this limit before the convexified QP takes over, and 25 halved that cost
+(docs/performance.md, "A real-time tolerance").  The classical recursion
+(:data:`EXACT_RIC_ALG` 0) keeps :data:`HPIPM_OPTIONS`' 50: few of its QPs
+fail, and with 25 the A1's SQP stalled at feasible points ("HPIPM's classical
+Riccati recursion").
 """
-EXACT_RIC_ALG: int | None = 0
+EXACT_RIC_ALG: int | None = None
 """
-HPIPM's Riccati recursion for the QP with the Lagrangian's own Hessian: 0 classical, 1 square root, None CasADi's interface.
+HPIPM's Riccati recursion for the QP with the Lagrangian's own Hessian: None CasADi's interface (square root), 0 classical, 1 square root.
 
 The SQP's exact Hessian is indefinite in every stage block; the square-root
 recursion (the only one CasADi's ``conic("hpipm")`` reaches) needs each
 stage block with its cost-to-go positive definite, the classical one only
-the reduced Hessian (:mod:`ms_speed_planner.core.hpipm`; docs/performance.md,
-"HPIPM's classical Riccati recursion").  The convexified QP's blocks are
-positive definite, and it stays with CasADi's interface.
+the reduced Hessian (:mod:`ms_speed_planner.core.hpipm`).  0 and 1 go through
+HPIPM's C API.  The classical recursion solved most exact QPs that the
+square-root one failed and halved the ticks at the QP budget on the
+Splügen, but one Splügen tick in 3,000 then failed (IPOPT after the SQP), so
+it is not the default (docs/performance.md, "HPIPM's classical Riccati
+recursion").  The convexified QP's blocks are positive definite, and it
+stays with CasADi's interface.
 """
 HPIPM_ACCURATE_ITER_MAX = 200
 """
@@ -485,7 +489,8 @@ class SqpSolver:
         self._steps = {(convex, accurate): self._bind(fn, convex_in if convex else exact_in, step_out)
                        for (convex, accurate), fn in step_fns.items()}
         if EXACT_RIC_ALG is not None:
-            for accurate, iter_max in ((False, HPIPM_EXACT_ITER_MAX), (True, HPIPM_ACCURATE_ITER_MAX)):
+            for accurate, iter_max in ((False, hpipm["iter_max"] if EXACT_RIC_ALG == 0 else HPIPM_EXACT_ITER_MAX),
+                                       (True, HPIPM_ACCURATE_ITER_MAX)):
                 step = _RiccatiStep(self, {**hpipm, "iter_max": iter_max}, EXACT_RIC_ALG)
                 self._steps[False, accurate] = (step, step.run)
         self._moved = np.zeros((n + 1, N_XS, N_XS))  # curvature moved from stage k's states to stage k-1
