@@ -9,6 +9,7 @@ from ms_speed_planner.config import PlannerConfig
 from ms_speed_planner.core import rti
 from ms_speed_planner.core.hpipm import RiccatiQp
 from ms_speed_planner.core.ocp import SpeedOptimizer
+from ms_speed_planner.errors import SolverError
 
 from test_ocp import _linearised, _problems, _solve
 
@@ -98,3 +99,8 @@ def test_a_bound_beyond_1e8_counts_as_none():
         assert status == 0
         assert qp.field("u")[0] == pytest.approx(u_star, abs=1e-6)
         assert qp.field("lam_ub")[0] == pytest.approx(lam, abs=1e-5)
+
+
+def test_an_unknown_hpipm_option_is_named():
+    with pytest.raises(SolverError, match="'ric_alg'"):
+        RiccatiQp([0, 0], [1, 0], [0, 0], [[], []], [[0], []], options={"mode": "speed", "ric_alg": 0})

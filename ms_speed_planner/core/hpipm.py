@@ -1,5 +1,5 @@
 """
-HPIPM's OCP QP interior point through its C API, with the classical Riccati recursion.
+HPIPM's OCP QP interior point through its C API, with the Riccati recursion of one's choice.
 
 CasADi's ``conic("hpipm")`` reaches HPIPM only in the square-root form of its
 Riccati recursion (``ric_alg = 1`` in every mode it can select), which takes a
@@ -23,6 +23,7 @@ import casadi
 import numpy as np
 
 from ms_speed_planner.core import blasfeo
+from ms_speed_planner.errors import SolverError
 
 __all__ = ["RiccatiQp", "MODES"]
 
@@ -146,6 +147,9 @@ class RiccatiQp:
         for key, value in options.items():
             if key == "mode":
                 continue
+            if key not in _OPTION_SETTERS:
+                raise SolverError(f"HPIPM option {key!r} is not one RiccatiQp sets (it sets mode, "
+                                  f"{', '.join(_OPTION_SETTERS)})")
             setter, ctype = _OPTION_SETTERS[key]
             getattr(lib, f"d_ocp_qp_ipm_arg_set_{setter}")(C.byref(ctype(value)), self._arg)
         lib.d_ocp_qp_ipm_arg_set_ric_alg(C.byref(C.c_int(ric_alg)), self._arg)
