@@ -19,7 +19,8 @@ Each iteration linearises the problem at the current point (exact Hessian of
 the Lagrangian), solves one QP with HPIPM and takes a step on the L1 merit
 function.  Both QPs go through CasADi's ``conic("hpipm")``; the one with the
 exact Hessian can go to HPIPM's classical Riccati recursion through its C
-API instead (:mod:`ms_speed_planner.core.hpipm`, :data:`EXACT_RIC_ALG`).  When HPIPM fails on that QP or returns a saddle point, the QP is
+API instead (:mod:`ms_speed_planner.core.hpipm`, :data:`EXACT_RIC_ALG`).
+When HPIPM fails on that QP or returns a saddle point, the QP is
 convexified stage by stage (:meth:`SqpSolver._convexify`) and solved again;
 after :data:`KEEP_FALLBACK_HESSIAN_AFTER` such iterations in a row, the
 solve stays at the Hessian that worked.  While the last convexification
