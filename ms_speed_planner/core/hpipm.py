@@ -60,7 +60,7 @@ def _load() -> C.CDLL:
             getattr(lib, f"d_ocp_qp_ipm_arg_set_{name}").argtypes = [dp, vp]
         # casadi 3.8.2's HPIPM takes its QP as set_all's 27th argument: after the 18 fields of this QP come 8 of
         # soft constraints and equality rows (empty here; the ABI was read with objdump, and
-        # test_hpipm.py checks the binding against CasADi's own HPIPM interface)
+        # test_ocp.py checks the binding against CasADi's own HPIPM interface)
         lib.d_ocp_qp_set_all.argtypes = [vp] * 27
         lib.d_ocp_qp_sol_get_all.argtypes = [vp] * 12
         lib.d_ocp_qp_ipm_solve.argtypes = [vp] * 4
