@@ -860,9 +860,13 @@ class _RiccatiStep:
         self.c_bx = col[1:, IX_B]
         # the box multipliers come stage by stage, controls first: where each goes in lam_x
         self.c_lam = np.concatenate([np.r_[uc[k], xc[k][:1]] for k in range(n + 1)])
-        self.h_rows, self.h_ptr = np.array(sq.Hsp.row()), np.array(sq.Hsp.colind())
-        self.j_rows, self.j_ptr = np.array(sq.Jsp.row()), np.array(sq.Jsp.colind())
         self.hs, self.js = np.zeros(h_none + 1), np.zeros(j_none + 1)
+        # the QP's matrices for the check of its solution, their values updated in place (CasADi's column-major
+        # nonzeros are scipy's CSC data)
+        self.H = scipy.sparse.csc_matrix((self.hs[:-1], np.array(sq.Hsp.row()), np.array(sq.Hsp.colind())),
+                                         shape=(sq.nz, sq.nz))
+        self.J = scipy.sparse.csc_matrix((self.js[:-1], np.array(sq.Jsp.row()), np.array(sq.Jsp.colind())),
+                                         shape=(sq.ng, sq.nz))
         self.status = 0
 
     def ret(self) -> int:
@@ -896,8 +900,8 @@ class _RiccatiStep:
         d[lo], d[hi] = sq.b_dlb[lo], sq.b_dub[hi]
         lam_a[self.r_gap] = f("pi")
         lam_a[self.r_acc] = f("lam_ug") - f("lam_lg")
-        H = scipy.sparse.csc_matrix((hs[:-1], self.h_rows, self.h_ptr), shape=(sq.nz, sq.nz))
-        J = scipy.sparse.csc_matrix((js[:-1], self.j_rows, self.j_ptr), shape=(sq.ng, sq.nz))
+        H, J = self.H, self.J
+        H.data[:], J.data[:] = hs[:-1], js[:-1]
         hd = H @ d
         lin = g + J @ d
         sq.o_gd[0] = grad @ d
