@@ -402,6 +402,14 @@ class SpeedOptimizer:
                                                          relaxed_only=bool(sqp_status))
                 iters += it_ip
                 used = "ipopt"
+                if found is None and self._carry is not None and (deadline is None
+                                                                  or time.perf_counter() < deadline):
+                    # the last resort before a fallback: IPOPT again from the SQP's last iterate (as the start of
+                    # every IPOPT after the SQP it cost a Furka tick its plan; docs/performance.md)
+                    found, status2, it_ip = self._solve_ipopt(self._carry, p, lbx, ubx, opts_iter, deadline, t0,
+                                                              timeout_s, relaxed_only=True)
+                    iters += it_ip
+                    status = f"{status2} (IPOPT from the SQP's last iterate, after {status})"
                 if sqp_status:
                     status = f"{status} (IPOPT after the SQP: {sqp_status})"
         elapsed = time.perf_counter() - t0

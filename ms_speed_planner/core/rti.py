@@ -135,7 +135,7 @@ this limit before the convexified QP takes over, and 25 halved that cost
 fail, and with 25 the A1's SQP stalled at feasible points ("HPIPM's classical
 Riccati recursion").
 """
-EXACT_RIC_ALG: int | None = None
+EXACT_RIC_ALG: int | None = 0
 """
 HPIPM's Riccati recursion for the QP with the Lagrangian's own Hessian: None CasADi's interface (square root), 0 classical, 1 square root.
 
