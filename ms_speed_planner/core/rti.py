@@ -17,9 +17,10 @@ slacks are 0 and the solution is the exact one.
 
 Each iteration linearises the problem at the current point (exact Hessian of
 the Lagrangian), solves one QP with HPIPM and takes a step on the L1 merit
-function.  Both QPs go through CasADi's ``conic("hpipm")``; the one with the
-exact Hessian can go to HPIPM's classical Riccati recursion through its C
-API instead (:mod:`ms_speed_planner.core.hpipm`, :data:`EXACT_RIC_ALG`).
+function.  The QP with the exact Hessian goes to HPIPM's classical Riccati
+recursion through its C API (:mod:`ms_speed_planner.core.hpipm`,
+:data:`EXACT_RIC_ALG`), the convexified one through CasADi's
+``conic("hpipm")``.
 When HPIPM fails on that QP or returns a saddle point, the QP is
 convexified stage by stage (:meth:`SqpSolver._convexify`) and solved again;
 after :data:`KEEP_FALLBACK_HESSIAN_AFTER` such iterations in a row, the
@@ -137,18 +138,17 @@ Riccati recursion").
 """
 EXACT_RIC_ALG: int | None = 0
 """
-HPIPM's Riccati recursion for the QP with the Lagrangian's own Hessian: None CasADi's interface (square root), 0 classical, 1 square root.
+HPIPM's Riccati recursion for the QP with the Lagrangian's own Hessian: 0 classical, 1 square root, None CasADi's interface.
 
 The SQP's exact Hessian is indefinite in every stage block; the square-root
 recursion (the only one CasADi's ``conic("hpipm")`` reaches) needs each
 stage block with its cost-to-go positive definite, the classical one only
 the reduced Hessian (:mod:`ms_speed_planner.core.hpipm`).  0 and 1 go through
-HPIPM's C API.  The classical recursion solved most exact QPs that the
-square-root one failed and halved the ticks at the QP budget on the
-Splügen, but one Splügen tick in 3,000 then failed (IPOPT after the SQP), so
-it is not the default (docs/performance.md, "HPIPM's classical Riccati
-recursion").  The convexified QP's blocks are positive definite, and it
-stays with CasADi's interface.
+HPIPM's C API.  The classical recursion solves most exact QPs that the
+square-root one fails and halved the ticks at the QP budget on the Splügen
+(docs/performance.md, "HPIPM's classical Riccati recursion").  The
+convexified QP's blocks are positive definite, and it stays with CasADi's
+interface.
 """
 HPIPM_ACCURATE_ITER_MAX = 200
 """
