@@ -58,7 +58,18 @@ def count_iterations() -> list:
                 records.append((int(qp.stats()["iter_count"]), bool(passed), convexified))
             return run
 
+        def counted_riccati(step):  # HPIPM through its C API reports its own iterations
+            def run():
+                step.run()
+                passed = (step.ret() == 0 and np.isfinite(self.o_qpres[0]) and self.o_qpres[0] <= rti.QP_TOL
+                          and self.o_curv[0] >= 0.0)
+                records.append((step.iterations, bool(passed), False))
+            return run
+
         for (convexified, accurate), (buf, evaluate) in list(self._steps.items()):
+            if isinstance(buf, rti._RiccatiStep):
+                self._steps[convexified, accurate] = (buf, counted_riccati(buf))
+                continue
             qp = self.qp_accurate if accurate else self.qp if convexified else self.qp_exact
             self._steps[convexified, accurate] = (buf, counted(evaluate, buf, convexified, qp))
 

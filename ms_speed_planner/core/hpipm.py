@@ -124,7 +124,6 @@ class RiccatiQp:
         lib = _load()
         n = len(nx) - 1
         nbx, nbu = [len(i) for i in idxbx], [len(i) for i in idxbu]
-        self.n, self.nx, self.nu, self.ng, self.nbx, self.nbu = n, nx, nu, ng, nbx, nbu
         self._mem = []
 
         def alloc(size: int):
@@ -199,10 +198,6 @@ class RiccatiQp:
     def field(self, name: str) -> np.ndarray:
         """The flat buffer of one field, all stages in order (write the QP's data into it)."""
         return self._f[name].flat[:-1]
-
-    def offsets(self, name: str) -> np.ndarray:
-        """Where each stage's part of a field starts in its flat buffer (N+2 entries, the last its end)."""
-        return self._f[name].offsets
 
     def solve(self) -> tuple[int, int]:
         """Solve the QP in the buffers; return HPIPM's status (0: solved) and its iterations."""

@@ -429,8 +429,6 @@ class SqpSolver:
         opts = {"N": n + 1, "nx": nx + [0], "nu": nu + [0], "ng": ng + [0], "error_on_fail": False, "hpipm": hpipm}
         blasfeo.select()  # before HPIPM is loaded: it binds to the first BLASFEO in the process
         self.qp = ca.conic("ms_qp", "hpipm", {"h": self.Hsp, "a": self.Jsp}, opts)
-        self.qp_exact = ca.conic("ms_qp_exact", "hpipm", {"h": self.Hsp, "a": self.Jsp},
-                                 {**opts, "hpipm": {**hpipm, "iter_max": HPIPM_EXACT_ITER_MAX}})
         self.qp_accurate = ca.conic("ms_qp_accurate", "hpipm", {"h": self.Hsp, "a": self.Jsp},
                                     {**opts, "hpipm": {**hpipm, "iter_max": HPIPM_ACCURATE_ITER_MAX}})
         self.accurate_share = ACCURATE_SHARE
@@ -459,9 +457,11 @@ class SqpSolver:
         self._lin = ca.Function("ms_sqp_lin", [X, jv, sv, spar, w, amax, psus, lam_g, lam_z],
                                 [f, g, stat, primal, viol, grad, jnz, ca.vec(hs)[hsrc.tolist()]])
         accurate_fn = self._step_function(self.qp_accurate, eqm)
-        step_fns = {(False, False): self._step_function(self.qp_exact, eqm),
-                    (True, False): self._step_function(self.qp, eqm),
-                    (False, True): accurate_fn, (True, True): accurate_fn}
+        step_fns = {(True, False): self._step_function(self.qp, eqm), (True, True): accurate_fn}
+        if EXACT_RIC_ALG is None:  # the exact QP on CasADi's interface too (else: _RiccatiStep, below)
+            self.qp_exact = ca.conic("ms_qp_exact", "hpipm", {"h": self.Hsp, "a": self.Jsp},
+                                     {**opts, "hpipm": {**hpipm, "iter_max": HPIPM_EXACT_ITER_MAX}})
+            step_fns[False, False], step_fns[False, True] = self._step_function(self.qp_exact, eqm), accurate_fn
         cost_t, xn_t, acc_t = fg.map(n + 1, "serial")(X, jv, sv, spar, *shared)
         g_t = self._constraints(X, xn_t, acc_t)
         self._merit = ca.Function("ms_sqp_merit", [X, jv, sv, spar, w, amax, psus],
@@ -867,7 +867,10 @@ class _RiccatiStep:
                                          shape=(sq.nz, sq.nz))
         self.J = scipy.sparse.csc_matrix((self.js[:-1], np.array(sq.Jsp.row()), np.array(sq.Jsp.colind())),
                                          shape=(sq.ng, sq.nz))
-        self.status = 0
+        self.f = {name: self.qp.field(name) for name in ("Q", "S", "R", "q", "r", "A", "B", "b", "C", "D", "lg",
+                                                          "ug", "lbx", "ubx", "lbu", "ubu", "x", "u", "lam_lb",
+                                                          "lam_ub", "pi", "lam_ug", "lam_lg")}
+        self.status, self.iterations = 0, 0
 
     def ret(self) -> int:
         """HPIPM's status of the last solve (0: solved)."""
@@ -875,31 +878,31 @@ class _RiccatiStep:
 
     def run(self) -> None:
         """Solve the step's QP at the SqpSolver's current linearisation."""
-        sq, qp, f = self.sq, self.qp, self.qp.field
+        sq, f = self.sq, self.f
         hs, js = self.hs, self.js
         hs[:-1] = sq.o_hnz + sq.b_reg[0] * sq.reg_diag
         js[:-1] = sq.o_jnz
         g, grad = sq.o_g, sq.o_grad
-        f("Q")[:], f("S")[:], f("R")[:] = hs[self.m_q], hs[self.m_s], hs[self.m_r]
-        f("q")[:], f("r")[:] = grad[self.c_x], grad[self.c_u]
-        f("A")[:], f("B")[:], f("b")[:] = js[self.m_a], js[self.m_b], g[self.r_gap]
-        f("C")[:], f("D")[:] = js[self.m_c], js[self.m_d]
-        f("lg")[:], f("ug")[:] = -np.inf, -g[self.r_acc]
-        f("lbx")[:], f("ubx")[:] = sq.b_dlb[self.c_bx], sq.b_dub[self.c_bx]
-        f("lbu")[:], f("ubu")[:] = sq.b_dlb[self.c_u], sq.b_dub[self.c_u]
-        self.status, _ = qp.solve()
+        f["Q"][:], f["S"][:], f["R"][:] = hs[self.m_q], hs[self.m_s], hs[self.m_r]
+        f["q"][:], f["r"][:] = grad[self.c_x], grad[self.c_u]
+        f["A"][:], f["B"][:], f["b"][:] = js[self.m_a], js[self.m_b], g[self.r_gap]
+        f["C"][:], f["D"][:] = js[self.m_c], js[self.m_d]
+        f["lg"][:], f["ug"][:] = -np.inf, -g[self.r_acc]
+        f["lbx"][:], f["ubx"][:] = sq.b_dlb[self.c_bx], sq.b_dub[self.c_bx]
+        f["lbu"][:], f["ubu"][:] = sq.b_dlb[self.c_u], sq.b_dub[self.c_u]
+        self.status, self.iterations = self.qp.solve()
         d, lam_a, lam_x = sq.o_d, sq.o_lam_a, sq.o_lam_x
-        d[self.c_x], d[self.c_u] = f("x"), f("u")
+        d[self.c_x], d[self.c_u] = f["x"], f["u"]
         lam_x[:] = 0.0
-        lam_x[self.c_lam] = f("lam_ub") - f("lam_lb")
+        lam_x[self.c_lam] = f["lam_ub"] - f["lam_lb"]
         # an interior point leaves an active bound a little inside (its complementarity tolerance over the
         # multiplier: 1e-11 for a slack held at 0 by the 1e4 of its weight); snapped onto it, so that the
         # slacks' cost does not rise by that much at every node and break the merit's descent near a solution
         lo = (lam_x < 0.0) & (d - sq.b_dlb < _SNAP)
         hi = (lam_x > 0.0) & (sq.b_dub - d < _SNAP)
         d[lo], d[hi] = sq.b_dlb[lo], sq.b_dub[hi]
-        lam_a[self.r_gap] = f("pi")
-        lam_a[self.r_acc] = f("lam_ug") - f("lam_lg")
+        lam_a[self.r_gap] = f["pi"]
+        lam_a[self.r_acc] = f["lam_ug"] - f["lam_lg"]
         H, J = self.H, self.J
         H.data[:], J.data[:] = hs[:-1], js[:-1]
         hd = H @ d
